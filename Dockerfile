@@ -1,0 +1,35 @@
+# syntax=docker/dockerfile:1
+# Multi-stage build: wheels are built once, the runtime image installs only the `serve` tier
+# (onnxruntime, fcl, FastAPI, gRPC) from them. torch is never installed in the runtime image;
+# the `sim` target adds PyBullet for the sim worker.
+ARG PYTHON_IMAGE=python:3.11.7-slim-bookworm
+
+FROM ${PYTHON_IMAGE} AS wheels
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY requirements/constraints.txt requirements/constraints.txt
+COPY service service
+RUN pip wheel --no-cache-dir --wheel-dir /wheels -c requirements/constraints.txt ".[serve,sim]"
+
+FROM ${PYTHON_IMAGE} AS runtime
+# libgomp: onnxruntime's OpenMP; libgl/glib: not needed (no rendering on the serving path).
+RUN apt-get update && apt-get install -y --no-install-recommends libgomp1 \
+    && rm -rf /var/lib/apt/lists/*
+RUN useradd --create-home --uid 10001 ffhflow
+COPY --from=wheels /wheels /wheels
+RUN pip install --no-cache-dir --no-index --find-links /wheels "ffhflow-service[serve]" \
+    && python -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('torch') is not None)"
+WORKDIR /app
+COPY model_store model_store
+USER ffhflow
+ENV FFHFLOW_MODEL_STORE=/app/model_store \
+    OMP_NUM_THREADS=1 \
+    PYTHONUNBUFFERED=1
+# Until the grasp service lands (issue 5) the image exposes the CLI only.
+ENTRYPOINT ["ffhflow"]
+CMD ["--help"]
+
+FROM runtime AS sim
+USER root
+RUN pip install --no-cache-dir --no-index --find-links /wheels "ffhflow-service[serve,sim]"
+USER ffhflow

@@ -1,0 +1,53 @@
+# Two set-up commands: `make serve` and `make test`. Everything else is for developers.
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+EXTRAS ?= serve,sim,dev
+STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
+comma := ,
+OUT ?= out
+
+.PHONY: venv serve test lint format bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+# Re-install whenever the project metadata or the pinned set changes.
+$(STAMP): pyproject.toml requirements/constraints.txt | $(PY)
+	$(PY) -m pip install --quiet -c requirements/constraints.txt -e ".[$(EXTRAS)]"
+	touch $@
+
+venv: $(STAMP)
+
+# The main job. Until the grasp service lands (issue 5), it builds the hand model and renders
+# partial views of a YCB object with it, and says so.
+serve: $(STAMP)
+	@echo "make serve: the REST/gRPC grasp service is not built yet; running the current main job:"
+	@echo "  writing the DLR-HIT II hand URDF and rendering partial views of a YCB object into $(OUT)/"
+	$(VENV)/bin/ffhflow hand urdf -o $(OUT)/hand.urdf
+	$(VENV)/bin/ffhflow render --object tests/testdata/ycb/YcbMustardBottle/model.urdf --views 4 --out $(OUT)/render
+	@echo "done: see $(OUT)/hand.urdf and $(OUT)/render/*.png"
+
+# pytest exits 5 when it collects nothing: treat that as a failure so CI never passes on nothing.
+test: $(STAMP)
+	@$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+# Speed is measured by scripts, not asserted in tests; results go into docs/benchmarks.md.
+bench: $(STAMP)
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0 $(PY) benchmarks/bench_bps.py
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0 $(PY) benchmarks/bench_collision.py
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,43 @@
+"""The ``ffhflow`` command: one subcommand per job, each with ``--help``.
+
+Each subcommand lives beside the code it drives and exposes two functions:
+``add_arguments(parser)`` and ``run(args) -> int``. They are imported lazily so that
+``ffhflow --help`` stays fast and heavy dependencies load only for the job that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# subcommand -> (module with add_arguments/run, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "hand": ("service.hand.cli", "the DLR-HIT II hand model (URDF export, joint tables)"),
+    "render": ("service.geometry.render_cli", "render partial point clouds of an object"),
+}
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """Build the argument parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="ffhflow", description="FFHFlow grasp service for the DLR-HIT Hand II."
+    )
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        module = importlib.import_module(module_name)
+        subparser = subparsers.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(subparser)
+        subparser.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen subcommand; returns the process exit code."""
+    args = make_parser().parse_args(list(argv) if argv is not None else sys.argv[1:])
+    return int(args._module.run(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,64 @@
+"""One error hierarchy for the whole service.
+
+Each class declares its HTTP status once; transports map it once (REST: one exception
+handler, gRPC: one status table). Library code raises these (or ``ValueError`` subclasses
+below) at public boundaries, always naming the offending argument in ``field``.
+"""
+
+from __future__ import annotations
+
+
+class GraspServiceError(Exception):
+    """Base class: a message for the caller, an HTTP status and a machine-readable code.
+
+    Arguments:
+        message: Human-readable explanation; names the field when one is at fault.
+        field: The argument or request field at fault, if any.
+    """
+
+    status: int = 500
+    code: str = "internal"
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.field = field
+
+
+class InvalidInput(GraspServiceError, ValueError):
+    """An argument or request field is malformed (shape, NaN/inf, range, frame)."""
+
+    status = 400
+    code = "invalid_request"
+
+
+class InvalidPointCloud(InvalidInput):
+    """A point cloud is empty, non-finite, wrongly shaped or otherwise unusable."""
+
+    code = "invalid_point_cloud"
+
+
+class JointLimitError(InvalidInput):
+    """Joint values outside the hand's documented limits."""
+
+    code = "joint_limits"
+
+
+class PayloadTooLarge(GraspServiceError):
+    """A body or cloud is larger than the configured limit."""
+
+    status = 413
+    code = "payload_too_large"
+
+
+class DependencyMissing(GraspServiceError):
+    """An optional native dependency is not installed (e.g. the ``sim`` extra)."""
+
+    status = 501
+    code = "not_installed"
+
+
+def require_field(condition: bool, message: str, field: str) -> None:
+    """Raise :class:`InvalidInput` naming ``field`` unless ``condition`` holds."""
+    if not condition:
+        raise InvalidInput(f"{field}: {message}", field=field)

@@ -56,22 +56,27 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     exact = BpsEncoder(make_basis())
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"numpy {np.__version__}, scipy {scipy.__version__}, "
-          f"affinity {sorted(os.sched_getaffinity(0))}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"affinity {sorted(os.sched_getaffinity(0))}"
+    )
     header = "| object | points | exact ms |"
-    header += "".join(f" voxel {v * 1e3:g} mm: ms / max err mm / points |" for v in args.voxel_sizes)
+    header += "".join(
+        f" voxel {v * 1e3:g} mm: ms / max err mm / points |" for v in args.voxel_sizes
+    )
     print(header)
     print("|" + "---|" * (3 + len(args.voxel_sizes)))
     for name in OBJECTS:
         cloud = partial_cloud(name, args.points)
         reference = exact.encode(cloud)
-        row = f"| {name} | {len(cloud)} | {median_ms(lambda: exact.encode(cloud), args.repeats):.1f} |"
+        exact_ms = median_ms(lambda c=cloud: exact.encode(c), args.repeats)
+        row = f"| {name} | {len(cloud)} | {exact_ms:.1f} |"
         for voxel in args.voxel_sizes:
             budgeted = BpsEncoder(exact.basis, voxel_size=voxel)
             error = np.abs(budgeted.encode(cloud) - reference).max() * 1e3
             kept = len(budgeted.reduce(cloud))
-            ms = median_ms(lambda b=budgeted: b.encode(cloud), args.repeats)
+            ms = median_ms(lambda b=budgeted, c=cloud: b.encode(c), args.repeats)
             row += f" {ms:.1f} / {error:.2f} / {kept} |"
         print(row)
     return 0

@@ -25,7 +25,7 @@ def as_finite_array(
         InvalidInput: Wrong rank or shape, not numeric, or NaN/inf present.
     """
     try:
-        array = np.asarray(value, dtype=dtype)
+        array: Float64Array = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as error:
         raise InvalidInput(f"{name}: not a numeric array ({error})", field=name) from error
     if array.ndim != len(shape) or any(

@@ -30,7 +30,10 @@ the reference pipeline also makes)."""
 
 
 def make_basis(
-    num_points: int = DEFAULT_NUM_POINTS, *, radius: float = DEFAULT_RADIUS, seed: int = DEFAULT_SEED
+    num_points: int = DEFAULT_NUM_POINTS,
+    *,
+    radius: float = DEFAULT_RADIUS,
+    seed: int = DEFAULT_SEED,
 ) -> Float32Array:
     """Draw ``num_points`` basis points uniformly in a ball of ``radius`` [m].
 
@@ -133,7 +136,7 @@ class BpsEncoder:
                 "centre the cloud on its centroid first",
                 field=name,
             )
-        return distances.astype(np.float32)
+        return np.asarray(distances, dtype=np.float32)
 
     def reduce(self, points: Float64Array) -> Float64Array:
         """(K, 3) subset of ``points``: the first point of each occupied voxel (all if exact)."""
@@ -144,10 +147,12 @@ class BpsEncoder:
         # One int64 key per voxel (21 bits per axis is 2 km at 1 mm voxels).
         keys = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
         _, first = np.unique(keys, return_index=True)
-        return points[np.sort(first)]
+        kept: Float64Array = points[np.sort(first)]
+        return kept
 
 
 def encode_brute_force(basis: Float64Array, points: Float64Array) -> Float64Array:
     """Reference O(M N) encoding by explicit distances (tests and benchmarks only)."""
     differences = basis[:, None, :].astype(np.float64) - points[None, :, :].astype(np.float64)
-    return np.sqrt((differences**2).sum(axis=2)).min(axis=1)
+    distances: Float64Array = np.sqrt((differences**2).sum(axis=2)).min(axis=1)
+    return distances

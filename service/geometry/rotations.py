@@ -36,7 +36,9 @@ def check_rotations(value: object, *, name: str = "rotations") -> Float64Array:
     gram = np.einsum("nji,njk->nik", rotations, rotations)
     orthonormal_error = np.abs(gram - np.eye(3)).max(axis=(1, 2), initial=0.0)
     det_error = np.abs(np.linalg.det(rotations) - 1.0) if len(rotations) else np.zeros(0)
-    bad = np.flatnonzero((orthonormal_error > ROTATION_TOLERANCE) | (det_error > ROTATION_TOLERANCE))
+    bad = np.flatnonzero(
+        (orthonormal_error > ROTATION_TOLERANCE) | (det_error > ROTATION_TOLERANCE)
+    )
     if bad.size:
         raise InvalidInput(
             f"{name}: entries {bad[:5].tolist()} are not proper rotation matrices "
@@ -78,7 +80,7 @@ def quaternion_to_matrix(
             field=name,
         )
     xyzw = q if order == "xyzw" else np.roll(q, -1, axis=1)
-    return Rotation.from_quat(xyzw).as_matrix()
+    return np.asarray(Rotation.from_quat(xyzw).as_matrix(), dtype=np.float64)
 
 
 def matrix_to_rot6d(rotations: object) -> Float64Array:
@@ -99,7 +101,9 @@ def rot6d_to_matrix(rot6d: object, *, name: str = "rot6d") -> Float64Array:
     b_perp = b - np.sum(a * b, axis=1, keepdims=True) * a / np.maximum(a_norm, 1e-12) ** 2
     b_norm = np.linalg.norm(b_perp, axis=1, keepdims=True)
     if np.any(a_norm < 1e-9) or np.any(b_norm < 1e-9 * np.maximum(a_norm, 1.0)):
-        raise InvalidInput(f"{name}: degenerate 6-D rotation (zero or parallel columns)", field=name)
+        raise InvalidInput(
+            f"{name}: degenerate 6-D rotation (zero or parallel columns)", field=name
+        )
     x = a / a_norm
     y = b_perp / b_norm
     return np.stack([x, y, np.cross(x, y)], axis=2)
@@ -110,12 +114,14 @@ def matrix_to_euler_sxyz(rotations: object) -> Float64Array:
 
     Angles lie in (-pi, pi] for a, c and [-pi/2, pi/2] for b; singular at b = +-pi/2.
     """
-    return Rotation.from_matrix(check_rotations(rotations)).as_euler("xyz")
+    angles = Rotation.from_matrix(check_rotations(rotations)).as_euler("xyz")
+    return np.asarray(angles, dtype=np.float64)
 
 
 def euler_sxyz_to_matrix(angles: object, *, name: str = "euler") -> Float64Array:
     """(N, 3) angles (a, b, c) [rad] -> (N, 3, 3) with R = Rz(c) Ry(b) Rx(a)."""
-    return Rotation.from_euler("xyz", as_finite_array(angles, name=name, shape=(None, 3))).as_matrix()
+    checked = as_finite_array(angles, name=name, shape=(None, 3))
+    return np.asarray(Rotation.from_euler("xyz", checked).as_matrix(), dtype=np.float64)
 
 
 def make_transforms(rotations: Float64Array, translations: Float64Array) -> Float64Array:

@@ -66,7 +66,15 @@ def test_serving_modules_never_import_torch():
 def test_probe_catches_a_torch_import():
     # Guard against a probe that cannot fail: a module that imports torch must be caught.
     completed = subprocess.run(
-        [sys.executable, "-c", PROBE.replace("for module in", "try:\n    import torch\nexcept ImportError:\n    pass\nfor module in"), "[]"],
+        [
+            sys.executable,
+            "-c",
+            PROBE.replace(
+                "for module in",
+                "try:\n    import torch\nexcept ImportError:\n    pass\nfor module in",
+            ),
+            "[]",
+        ],
         capture_output=True,
         text=True,
         check=True,

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service.errors import InvalidPointCloud
+from service.errors import InvalidInput, InvalidPointCloud
 from service.geometry.bps import (
     DEFAULT_NUM_POINTS,
     DEFAULT_RADIUS,
@@ -11,7 +11,6 @@ from service.geometry.bps import (
     make_basis,
     save_basis,
 )
-from service.errors import InvalidInput
 
 
 def test_basis_is_seeded_uniform_ball():

@@ -28,8 +28,12 @@ def test_quaternion_orders_are_named_not_guessed():
     # A 90 degree turn about z: xyzw = (0, 0, s, c), wxyz = (c, 0, 0, s).
     r = Rotation.from_euler("z", 90, degrees=True).as_matrix()[None]
     c = np.cos(np.pi / 4)
-    np.testing.assert_allclose(rot.matrix_to_quaternion(r, order="xyzw"), [[0, 0, c, c]], atol=1e-12)
-    np.testing.assert_allclose(rot.matrix_to_quaternion(r, order="wxyz"), [[c, 0, 0, c]], atol=1e-12)
+    np.testing.assert_allclose(
+        rot.matrix_to_quaternion(r, order="xyzw"), [[0, 0, c, c]], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        rot.matrix_to_quaternion(r, order="wxyz"), [[c, 0, 0, c]], atol=1e-12
+    )
     with pytest.raises(InvalidInput, match="order"):
         rot.matrix_to_quaternion(r, order="zyxw")  # type: ignore[arg-type]
 

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,9 +23,10 @@ from service.geometry.render import (
     render_depth,
     render_partial_view,
 )
+from tests.conftest import YCB_DIR as YCB
 
-YCB = Path("/work/shared/objects/ycb")
 YCB_URDFS = sorted(YCB.glob("*/model.urdf"))
+assert len(YCB_URDFS) == 8, "the eight vendored YCB objects are missing"
 SMALL = CameraIntrinsics.from_fov(160, 120, math.radians(64.0))
 MEDIUM = CameraIntrinsics.from_fov(320, 240, math.radians(64.0))
 EXACT = DepthNoise.none()
@@ -42,8 +41,6 @@ def cube():
 
 @pytest.fixture(scope="module")
 def banana():
-    if not YCB_URDFS:
-        pytest.skip("YCB objects not available")
     return load_object_mesh(YCB / "YcbBanana" / "model.urdf")
 
 
@@ -336,9 +333,6 @@ def test_render_cli_reports_bad_input(tmp_path, capsys):
     assert "path" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("service.hand.cli") is None, reason="service.hand.cli not written yet"
-)
 def test_ffhflow_render_subcommand(tmp_path):
     from service.cli import main
 

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "hand": ("service.hand.cli", "the DLR-HIT II hand model (URDF export, joint tables)"),
     "render": ("service.geometry.render_cli", "render partial point clouds of an object"),
+    "objects": ("service.data.objects_cli", "generate and list the procedural object sets"),
 }
 
 

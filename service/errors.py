@@ -58,6 +58,41 @@ class DependencyMissing(GraspServiceError):
     code = "not_installed"
 
 
+class InvalidObject(InvalidInput):
+    """An object to simulate does not load, is empty, not watertight where it must be, or is
+    otherwise unusable (a mesh or URDF sent to the sim worker)."""
+
+    code = "invalid_object"
+
+
+class JobNotFound(GraspServiceError):
+    """No simulation job with this id (never submitted, or its result has expired)."""
+
+    status = 404
+    code = "job_not_found"
+
+
+class QueueFull(GraspServiceError):
+    """The simulation job queue holds its configured maximum of pending jobs; retry later."""
+
+    status = 429
+    code = "queue_full"
+
+
+class JobPending(GraspServiceError):
+    """A simulation job has not finished yet, so it has no result to read; retry later."""
+
+    status = 503
+    code = "job_pending"
+
+
+class SimulationTimeout(GraspServiceError):
+    """A simulation job ran longer than its ``timeout_s`` and was stopped."""
+
+    status = 504
+    code = "simulation_timeout"
+
+
 def require_field(condition: bool, message: str, field: str) -> None:
     """Raise :class:`InvalidInput` naming ``field`` unless ``condition`` holds."""
     if not condition:

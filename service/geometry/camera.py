@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from service.errors import InvalidInput
+from service.geometry.rotations import rpy_to_matrix
 from service.typed import Float64Array
 from service.validation import as_finite_array
 
@@ -341,18 +342,6 @@ def camera_poses_around(
     )
 
 
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> Float64Array:
-    """Rotation Rz(yaw)·Ry(pitch)·Rx(roll): the URDF / ROS fixed-axis ``rpy`` convention."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    result: Float64Array = rz @ ry @ rx
-    return result
-
-
 def reference_camera_pose() -> Float64Array:
     """§12's data-generation camera as an optical-frame pose ``T_world_camera``.
 
@@ -364,6 +353,6 @@ def reference_camera_pose() -> Float64Array:
         (4, 4) float ``T_world_camera`` in the optical convention (x right, y down, z forward).
     """
     pose = np.eye(4)
-    pose[:3, :3] = rpy_matrix(*_REFERENCE_RPY) @ _R_BODY_OPTICAL
+    pose[:3, :3] = rpy_to_matrix(*_REFERENCE_RPY) @ _R_BODY_OPTICAL
     pose[:3, 3] = _REFERENCE_XYZ
     return pose

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from service.errors import InvalidInput, InvalidPointCloud
+from service.geometry.rotations import check_transform
 from service.typed import BoolArray, Float32Array, Float64Array
 from service.validation import as_finite_array, as_points
 
@@ -47,21 +48,6 @@ _REFIT_ROUNDS = 3
 _DEFAULT_MAX_ANGLE = math.radians(15.0)
 
 
-def as_transform(value: object, *, name: str) -> Float64Array:
-    """Validate a (4, 4) rigid transform (orthonormal rotation, last row 0 0 0 1).
-
-    Raises:
-        InvalidInput: Wrong shape, non-finite, not rigid; names ``name``.
-    """
-    matrix = as_finite_array(value, name=name, shape=(4, 4))
-    rotation = matrix[:3, :3]
-    if not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise InvalidInput(f"{name}: last row must be [0, 0, 0, 1]", field=name)
-    if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6) or np.linalg.det(rotation) < 0:
-        raise InvalidInput(f"{name}: upper-left 3x3 block is not a rotation", field=name)
-    return matrix
-
-
 def transform_points(T: ArrayLike, points: ArrayLike) -> Float64Array:
     """Apply a homogeneous transform to points.
 
@@ -76,7 +62,7 @@ def transform_points(T: ArrayLike, points: ArrayLike) -> Float64Array:
         InvalidInput: ``T`` is not a rigid (4, 4) transform.
         InvalidPointCloud: ``points`` is not a finite (N, 3) array.
     """
-    matrix = as_transform(T, name="T")
+    matrix = check_transform(T, name="T")
     points_ = as_points(points, name="points", min_points=0)
     result: Float64Array = points_ @ matrix[:3, :3].T + matrix[:3, 3]
     return result
@@ -92,19 +78,10 @@ def transform_directions(T: ArrayLike, directions: ArrayLike) -> Float64Array:
     Returns:
         (N, 3) float in frame a.
     """
-    matrix = as_transform(T, name="T")
+    matrix = check_transform(T, name="T")
     directions_ = as_points(directions, name="directions", min_points=0)
     result: Float64Array = directions_ @ matrix[:3, :3].T
     return result
-
-
-def invert_transform(T: ArrayLike) -> Float64Array:
-    """Inverse of a rigid transform: ``T_b_a`` from ``T_a_b`` (exact, no general inverse)."""
-    matrix = as_transform(T, name="T")
-    inverse = np.eye(4)
-    inverse[:3, :3] = matrix[:3, :3].T
-    inverse[:3, 3] = -matrix[:3, :3].T @ matrix[:3, 3]
-    return inverse
 
 
 def centre_cloud(points_camera: ArrayLike) -> tuple[Float64Array, Float64Array]:

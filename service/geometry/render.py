@@ -32,8 +32,9 @@ import trimesh
 from numpy.typing import ArrayLike
 
 from service.errors import InvalidInput
-from service.geometry.camera import CameraIntrinsics, pixel_rays, rpy_matrix
-from service.geometry.clouds import as_transform, centre_cloud, invert_transform
+from service.geometry.camera import CameraIntrinsics, pixel_rays
+from service.geometry.clouds import centre_cloud
+from service.geometry.rotations import check_transform, invert_transform, rpy_to_matrix
 from service.typed import BoolArray, Float64Array, IntArray
 
 NO_HIT = -1
@@ -288,7 +289,7 @@ def _urdf_origin(origin: ET.Element | None, path: Path) -> Float64Array:
         return transform
     xyz = _parse_floats(origin.get("xyz", "0 0 0"), "origin xyz", path)
     rpy = _parse_floats(origin.get("rpy", "0 0 0"), "origin rpy", path)
-    transform[:3, :3] = rpy_matrix(*np.broadcast_to(rpy, 3))
+    transform[:3, :3] = rpy_to_matrix(*np.broadcast_to(rpy, 3))
     transform[:3, 3] = np.broadcast_to(xyz, 3)
     return transform
 
@@ -331,11 +332,11 @@ def place_on_table(
             raise InvalidInput("rotation: expected a (3, 3) rotation matrix", field="rotation")
         resting[:3, :3] = matrix
         try:
-            as_transform(resting, name="rotation")
+            check_transform(resting, name="rotation")
         except InvalidInput as error:
             raise InvalidInput("rotation: not a rotation matrix", field="rotation") from error
     transform = np.eye(4)
-    transform[:3, :3] = rpy_matrix(0.0, 0.0, yaw) @ resting[:3, :3]
+    transform[:3, :3] = rpy_to_matrix(0.0, 0.0, yaw) @ resting[:3, :3]
     lowest = float((mesh.vertices @ transform[:3, :3].T)[:, 2].min())
     transform[:3, 3] = [xy_[0], xy_[1], -lowest]
     placed = mesh.copy()
@@ -532,7 +533,7 @@ def render_depth(
     camera = intrinsics if intrinsics is not None else CameraIntrinsics()
     hits = _cast(
         _as_meshes(meshes),
-        as_transform(T_world_camera, name="T_world_camera"),
+        check_transform(T_world_camera, name="T_world_camera"),
         camera,
         include_table=include_table,
         table_size=table_size,
@@ -600,9 +601,11 @@ def render_partial_view(
         InvalidInput: Bad mesh or transforms.
     """
     camera = intrinsics if intrinsics is not None else CameraIntrinsics()
-    T_wc = as_transform(T_world_camera, name="T_world_camera")
+    T_wc = check_transform(T_world_camera, name="T_world_camera")
     T_wo = (
-        np.eye(4) if T_world_object is None else as_transform(T_world_object, name="T_world_object")
+        np.eye(4)
+        if T_world_object is None
+        else check_transform(T_world_object, name="T_world_object")
     )
     placed = _as_meshes(mesh)[0].copy()
     placed.apply_transform(T_wo)

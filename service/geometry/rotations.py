@@ -142,7 +142,7 @@ def check_transforms(value: object, *, name: str = "transforms") -> Float64Array
     transforms = as_finite_array(value, name=name, shape=(None, 4, 4))
     if np.abs(transforms[:, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(initial=0.0) > 1e-9:
         raise InvalidInput(f"{name}: bottom row must be (0, 0, 0, 1)", field=name)
-    check_rotations(transforms[:, :3, :3], name=f"{name}[:, :3, :3]")
+    check_rotations(transforms[:, :3, :3], name=name)
     return transforms
 
 
@@ -151,3 +151,25 @@ def invert_transforms(transforms: Float64Array) -> Float64Array:
     rotations_t = np.swapaxes(transforms[:, :3, :3], 1, 2)
     translations = -np.einsum("nij,nj->ni", rotations_t, transforms[:, :3, 3])
     return make_transforms(rotations_t, translations)
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> Float64Array:
+    """(3, 3) rotation of URDF / ROS fixed-axis roll-pitch-yaw: ``Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    The same convention as the paper's ``sxyz`` Euler angles (:func:`euler_sxyz_to_matrix`).
+    """
+    matrix: Float64Array = euler_sxyz_to_matrix([[roll, pitch, yaw]], name="rpy")[0]
+    return matrix
+
+
+def check_transform(value: object, *, name: str) -> Float64Array:
+    """Validate one (4, 4) rigid transform (see :func:`check_transforms`)."""
+    matrix = as_finite_array(value, name=name, shape=(4, 4))
+    checked: Float64Array = check_transforms(matrix[None], name=name)[0]
+    return checked
+
+
+def invert_transform(transform: object, *, name: str = "T") -> Float64Array:
+    """Inverse ``T_b_a`` of one rigid (4, 4) transform ``T_a_b`` (R^T, not a general inverse)."""
+    inverse: Float64Array = invert_transforms(check_transform(transform, name=name)[None])[0]
+    return inverse

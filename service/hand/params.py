@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.geometry import rotations
 from service.typed import Float64Array
 
 Vec3 = tuple[float, float, float]
@@ -201,22 +202,7 @@ HAND_PARAMS = HandParams(
 
 def rpy_to_matrix(rpy: Vec3) -> Float64Array:
     """(3, 3) float rotation of URDF fixed-axis roll-pitch-yaw: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    roll, pitch, yaw = rpy
-    cr, sr, cp, sp, cy, sy = (
-        np.cos(roll),
-        np.sin(roll),
-        np.cos(pitch),
-        np.sin(pitch),
-        np.cos(yaw),
-        np.sin(yaw),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return rotations.rpy_to_matrix(*rpy)
 
 
 def origin_matrix(origin: Origin) -> Float64Array:

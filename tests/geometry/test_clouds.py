@@ -9,24 +9,23 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from service.errors import InvalidInput, InvalidPointCloud
-from service.geometry.camera import rpy_matrix
 from service.geometry.clouds import (
     PointCloud,
     centre_cloud,
     crop_box,
     estimate_normals,
     in_box,
-    invert_transform,
     remove_plane,
     transform_directions,
     transform_points,
     voxel_downsample,
 )
+from service.geometry.rotations import invert_transform, rpy_to_matrix
 
 
 def pose(rpy, xyz):
     transform = np.eye(4)
-    transform[:3, :3] = rpy_matrix(*rpy)
+    transform[:3, :3] = rpy_to_matrix(*rpy)
     transform[:3, 3] = xyz
     return transform
 

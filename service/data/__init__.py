@@ -1,0 +1,1 @@
+"""Data for training and evaluation: procedural object sets (and, later, grasp datasets)."""

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "hand": ("service.hand.cli", "the DLR-HIT II hand model (URDF export, joint tables)"),
     "render": ("service.geometry.render_cli", "render partial point clouds of an object"),
+    "sim-worker": ("service.sim.worker_cli", "run the PyBullet sim worker on the job queue"),
+    "sim-jobs": ("service.sim.jobs_cli", "submit / inspect validation jobs"),
     "objects": ("service.data.objects_cli", "generate and list the procedural object sets"),
 }
 

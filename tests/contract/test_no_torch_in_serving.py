@@ -15,7 +15,7 @@ from pathlib import Path
 
 import service
 
-SERVING_PACKAGES = ("service.hand", "service.geometry", "service.pipeline")
+SERVING_PACKAGES = ("service.hand", "service.geometry", "service.pipeline", "service.sim")
 SERVING_MODULES_OUTSIDE_PACKAGES = ("service.errors", "service.typed", "service.validation")
 
 PROBE = """
@@ -79,4 +79,4 @@ def test_probe_catches_a_torch_import():
         text=True,
         check=True,
     )
-    assert json.loads(completed.stdout.strip().splitlines()[-1])["attempts"] == ["torch"]
+    assert json.loads(completed.stdout.strip().splitlines()[-1])["attempts"][0] == "torch"

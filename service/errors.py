@@ -93,6 +93,41 @@ class SimulationTimeout(GraspServiceError):
     code = "simulation_timeout"
 
 
+class ModelNotFound(GraspServiceError):
+    """No model with this name, or no such version of it."""
+
+    status = 404
+    code = "model_not_found"
+
+
+class ModelNotReady(GraspServiceError):
+    """The model exists but is not loaded (loading, failed its checksums, or draining)."""
+
+    status = 503
+    code = "model_not_ready"
+
+
+class Overloaded(GraspServiceError):
+    """Too many requests in flight; retry after a short delay."""
+
+    status = 503
+    code = "overloaded"
+
+
+class Unauthorized(GraspServiceError):
+    """Missing or wrong bearer token."""
+
+    status = 401
+    code = "unauthorized"
+
+
+class UnsupportedMediaType(GraspServiceError):
+    """A request body in a content type the endpoint does not read."""
+
+    status = 415
+    code = "unsupported_media_type"
+
+
 def require_field(condition: bool, message: str, field: str) -> None:
     """Raise :class:`InvalidInput` naming ``field`` unless ``condition`` holds."""
     if not condition:

@@ -1,0 +1,242 @@
+"""Domain types of the grasp service: what the pipeline takes and returns.
+
+Protocol-neutral: REST schemas (``service/protocol/schemas.py``) and gRPC converters map to
+and from these, never the other way round. This module imports nothing from the transports
+or the runtimes. Poses are in metres; every pose batch carries its ``frame_id``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from service.geometry.grasps import GraspBatch
+from service.typed import BoolArray, Float32Array, Float64Array
+
+
+@dataclass(frozen=True)
+class ObstacleBoxSpec:
+    """An axis-aligned-in-its-own-frame box obstacle.
+
+    Attributes:
+        name: Unique name, reported when a grasp hits it.
+        half_extents: (3,) float [m].
+        pose: (4, 4) float, the box centre's pose in the request frame.
+    """
+
+    name: str
+    half_extents: Float64Array
+    pose: Float64Array
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What the returned grasps are checked against, in the request frame.
+
+    Attributes:
+        support_plane_point: (3,) float [m] a point on the table, or None for no plane.
+        support_plane_normal: (3,) float, the table's upward normal (solid below).
+        boxes: Obstacle boxes.
+        use_cloud: Whether the object's own points count as an obstacle.
+    """
+
+    support_plane_point: Float64Array | None = None
+    support_plane_normal: Float64Array | None = None
+    boxes: tuple[ObstacleBoxSpec, ...] = ()
+    use_cloud: bool = True
+
+
+@dataclass(frozen=True)
+class GenerateRequest:
+    """Ask for ranked grasps on one segmented object.
+
+    Attributes:
+        points: (N, 3) float32 [m] in ``frame_id`` (a camera optical frame: x right, y down,
+            z forward, the orientation the models were trained in).
+        frame_id: Frame of ``points``.
+        target_from_sensor: Optional (4, 4) rigid transform; poses are then returned in
+            ``target_frame_id`` instead of ``frame_id``.
+        target_frame_id: Name of the target frame (required with ``target_from_sensor``).
+        num_samples: Grasps sampled (1..max), all scored; ``top_k`` of them returned.
+        top_k: Grasps returned, best first.
+        epsilon: Weight of the evaluator in the ranking score; None = the model's default.
+        seed: Seed of the sampling noise; None = fresh randomness.
+        scene: Collision scene; None = no collision check.
+        model: Model name; None = the default model.
+        version: Model version; None = the latest.
+        expand_joints: Also return the 20-joint expansion.
+    """
+
+    points: Float32Array
+    frame_id: str
+    target_from_sensor: Float64Array | None = None
+    target_frame_id: str | None = None
+    num_samples: int = 100
+    top_k: int = 20
+    epsilon: float | None = None
+    seed: int | None = None
+    scene: SceneSpec | None = None
+    model: str | None = None
+    version: str | None = None
+    expand_joints: bool = False
+
+
+@dataclass(frozen=True)
+class ObjectUncertainty:
+    """Object-level uncertainty from the Prior Flow.
+
+    Attributes:
+        prior_log_likelihood: Mean log p(z | x) over the sampled latents (higher = more
+            familiar shape); comparable only within one model version.
+        ood_percentile: Where it falls among in-distribution validation objects [0, 100].
+        out_of_distribution: True when below the model's OOD threshold percentile.
+    """
+
+    prior_log_likelihood: float
+    ood_percentile: float
+    out_of_distribution: bool
+
+
+@dataclass(frozen=True)
+class GraspScores:
+    """Per-grasp scores, all (K,) float, higher is better.
+
+    Attributes:
+        evaluator_success_prob: Evaluator's p(success) in [0, 1].
+        grasp_log_likelihood: Grasp Flow log p(g | z) (view uncertainty: low = approaches
+            the unseen side).
+        view_certainty: Min-max normalised ``grasp_log_likelihood`` over the request's
+            samples, in [0, 1].
+        score: epsilon * evaluator_success_prob + (1 - epsilon) * view_certainty.
+    """
+
+    evaluator_success_prob: Float64Array
+    grasp_log_likelihood: Float64Array
+    view_certainty: Float64Array
+    score: Float64Array
+
+
+@dataclass(frozen=True)
+class CollisionFlags:
+    """Per-grasp collision verdicts.
+
+    Attributes:
+        in_collision: (K,) bool.
+        contacts: Per grasp, the (hand link, scene part) pairs that touch.
+    """
+
+    in_collision: BoolArray
+    contacts: tuple[tuple[tuple[str, str], ...], ...]
+
+
+@dataclass(frozen=True)
+class GenerateResult:
+    """Ranked grasps for one object.
+
+    Attributes:
+        model: Model name.
+        version: Model version.
+        epsilon: The epsilon used for ``scores.score``.
+        grasps: K grasps, best first, in the response frame (``grasps.frame_id``).
+        scores: Their scores.
+        collision: Their collision flags, or None when no scene was given.
+        object: The object's uncertainty.
+        timings_ms: Per-stage wall time [ms], e.g. bps, prior_flow, grasp_flow, decode,
+            evaluate, rank, collision.
+    """
+
+    model: str
+    version: str
+    epsilon: float
+    grasps: GraspBatch
+    scores: GraspScores
+    collision: CollisionFlags | None
+    object: ObjectUncertainty
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EvaluateRequest:
+    """Score grasps the caller supplies for one object's cloud.
+
+    Attributes:
+        points: (N, 3) float32 [m] in ``grasps.frame_id``.
+        grasps: The grasps to score (same frame as ``points``).
+        scene: Collision scene; None = no collision check.
+        model: Model name (None = default); version likewise.
+    """
+
+    points: Float32Array
+    grasps: GraspBatch
+    scene: SceneSpec | None = None
+    model: str | None = None
+    version: str | None = None
+
+
+@dataclass(frozen=True)
+class EvaluateResult:
+    """Scores for supplied grasps (in the caller's order, not ranked)."""
+
+    model: str
+    version: str
+    evaluator_success_prob: Float64Array
+    grasp_log_likelihood: Float64Array
+    collision: CollisionFlags | None
+    object: ObjectUncertainty
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What a client needs to know about one served model version."""
+
+    name: str
+    version: str
+    kind: str
+    ready: bool
+    hand: str
+    grasp_frame: str
+    joint_names: tuple[str, ...]
+    epsilon: float
+    max_samples: int
+    error: str | None = None
+
+
+class GraspPipelineProtocol(Protocol):
+    """The framework-free pipeline of one model version (synchronous, CPU-bound).
+
+    Raises ``service.errors`` exceptions (``InvalidInput`` and subclasses, naming the field)
+    for bad requests.
+    """
+
+    def generate(self, request: GenerateRequest) -> GenerateResult: ...
+
+    def evaluate(self, request: EvaluateRequest) -> EvaluateResult: ...
+
+
+class ModelRegistryProtocol(Protocol):
+    """Every model version the server loaded, with readiness (``service/runtime``).
+
+    ``load()`` verifies checksums, creates the sessions and warms up; a model that fails stays
+    listed, not ready, with ``ModelInfo.error`` naming the file at fault.
+    """
+
+    def load(self) -> None: ...
+
+    @property
+    def ready(self) -> bool:
+        """True once every model is loaded and warmed up."""
+        ...
+
+    def models(self) -> list[ModelInfo]: ...
+
+    def get(self, name: str | None, version: str | None) -> tuple[ModelInfo, GraspPipelineProtocol]:
+        """The pipeline of ``name`` (None = default) at ``version`` (None = latest).
+
+        Raises:
+            ModelNotFound: unknown name or version (404).
+            ModelNotReady: known but not loaded (503).
+        """
+        ...

@@ -1,0 +1,70 @@
+"""``ffhflow export``: write a checkpoint's ONNX graphs and manifest into the model store.
+
+    ffhflow export CHECKPOINT --to model_store/NAME/VERSION [--evaluator CHECKPOINT]
+                   [--epsilon E] [--calibration FILE.json] [--opset N] [--force] [--no-verify]
+
+torch is imported only when the command runs, so ``ffhflow --help`` stays fast and works
+without the ``train`` extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the export options on ``parser``."""
+    parser.add_argument("checkpoint", type=Path, help="generator (lvm/cnf/cvae) checkpoint")
+    parser.add_argument(
+        "--to", dest="out_dir", required=True, type=Path, help="model_store/NAME/VERSION"
+    )
+    parser.add_argument(
+        "--evaluator", type=Path, default=None, help="evaluator checkpoint to export beside it"
+    )
+    parser.add_argument(
+        "--epsilon", type=float, default=None, help="ranking weight (default: a placeholder)"
+    )
+    parser.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="JSON file with the uncertainty percentiles block (default: a placeholder)",
+    )
+    parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    parser.add_argument("--force", action="store_true", help="replace an existing folder")
+    parser.add_argument(
+        "--no-verify", action="store_true", help="skip the onnxruntime parity check"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Export; returns 0 on success, 1 when the output folder exists, 2 without torch."""
+    try:
+        from service.training.export import export_model
+    except ImportError as error:  # torch or onnx missing: the serving-only install
+        sys.stderr.write(f"ffhflow export needs the train extra ({error})\n")
+        return 2
+    if args.epsilon is not None and not 0.0 <= args.epsilon <= 1.0:
+        sys.stderr.write("--epsilon must lie in [0, 1]\n")
+        return 1
+    calibration = json.loads(args.calibration.read_text()) if args.calibration else None
+    try:
+        manifest = export_model(
+            args.checkpoint,
+            args.out_dir,
+            evaluator_checkpoint=args.evaluator,
+            epsilon=args.epsilon,
+            calibration=calibration,
+            opset=args.opset,
+            overwrite=args.force,
+            verify=not args.no_verify,
+        )
+    except FileExistsError as error:
+        sys.stderr.write(f"{error}\n")
+        return 1
+    graphs = ", ".join(manifest["graphs"])
+    sys.stdout.write(f"wrote {args.out_dir}: {graphs}, {len(manifest['files'])} files\n")
+    return 0

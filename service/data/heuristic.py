@@ -1,26 +1,67 @@
-"""The heuristic grasp sampler of the original data generation (method doc §12).
+"""The heuristic grasp sampler of the original data generation (method doc §12), adapted to
+our hand model by measurement in our simulator.
 
 For a point cloud with outward surface normals, each grasp is built from one cloud point
-``p`` with normal ``n``:
+``p`` with normal ``n``. With the defaults (``approach="palm"``):
 
-- **position**: the palm (``palm_link`` origin) at ``p + d n`` with ``d ~ U[4.5, 11.5] cm``,
-  plus uniform noise of ±1 cm on each axis;
-- **orientation**: the approach axis, ``palm_link`` +x (:data:`service.hand.APPROACH_AXIS`),
-  along ``-n`` (into the surface); palm +y (across the fingers, toward the thumb side) along
-  a *reference direction* projected into the tangent plane; then roll about the palm's x,
-  pitch about its y and yaw about its z, each uniform noise of ±0.7 / ±0.3 / ±0.3 rad
-  (applied in the palm frame, so roll turns the hand about its approach axis and pitch/yaw
-  tilt the approach axis by at most ~0.42 rad);
+- **orientation**: the palm faces the surface: ``palm_link`` +z along ``n``, so the palm's
+  inner side (``-z``, :data:`service.hand.APPROACH_AXIS`) points into the surface; palm +y
+  (across the fingers) along a *reference direction* projected into the tangent plane, so
+  the fingers (palm +x) lie across it; then noise rotations of ±0.7 rad about the approach
+  axis (roll) and ±0.3 / ±0.3 rad about palm +y and palm +x (the two tilts), applied in the
+  palm frame (``R = R0 Rz(roll) Ry(pitch) Rx(yaw)``) and **about the grasp point** below;
+- **position**: the *grasp point* ``g = (grasp_offset_m, 0)`` of the palm plane (6.5 cm
+  along the fingers, under the proximal phalanges, see :data:`GRASP_OFFSET_M`) is put at
+  ``p + d n``, ``d ~ U[1.5, 3.5] cm`` (the gap between palm plane and surface), plus uniform
+  noise of ±1 cm on each axis. With ``centre_on_cloud`` (default) the hand is then slid along
+  its finger axis (palm +x) so that the cloud's centroid lies 6 cm along it: the fingers hook
+  the far side of the object and press it against the thumb base;
 - **pre-shape**: a random convex mix ``(1 - w) OPEN + w HALF_CLOSED``, ``w ~ U[0, 1]`` per grasp
   (the original mixes eigengrasps; ours are the hand model's two canonical pre-shapes).
 
 The reference direction (the base roll) follows the original, which aligned palm +y with the
 longer side of the object's bounding-box face: with ``base_roll="principal_axis"`` it is the
 cloud's principal axis (largest variance; the second axis where the first is nearly parallel
-to ``n``), so the fingers spread along the object's long side and close around its short
-side; its sign (which side the thumb is on) is drawn at random per grasp, since a cloud has
-no reliable "up". ``base_roll="uniform"`` draws the base roll uniformly in [0, 2π) instead.
+to the approach axis), so the fingers close around the object's short side; its sign (which
+side the thumb is on, a half turn about the approach axis) is drawn at random per grasp, since
+a cloud has no reliable "up". ``base_roll="uniform"`` draws the base roll uniformly in [0, 2π).
 Points are drawn without replacement while ``num_grasps`` does not exceed the cloud size.
+
+Optionally (``reject_collisions=True``) candidates whose pre-shaped hand overlaps the cloud
+(points inflated by 3 mm) or the ``support_plane`` are discarded with
+:func:`service.pipeline.collision.check_hand_collisions` and new ones drawn.
+
+Departures from the original recipe, and why (measured with ``benchmarks/heuristic_sweep.py``
+on 2 objects of each train family and the 8 YCB objects, 40 grasps each; the tables are in
+``docs/data.md`` § "Heuristic grasps"; rates over all sampled grasps)
+------------------------------------------------------------------------------------------
+1. **Approach axis.** The original aligned "the palm's axis" with the normal; taken as
+   ``palm_link`` +x (the finger direction) into the surface at 4.5-11.5 cm, 99.1 % of the
+   grasps on the train families (99.4 % on YCB) start in collision and none succeeds: the
+   open fingers reach 15 cm along +x and the thumb-finger aperture is only ~5 cm.
+   ``approach="fingers"`` keeps that variant.
+2. **Standoff.** With the palm facing the surface at 4.5-11.5 cm the closing fingers reach at
+   most ~5 cm below the palm plane: 0 % success, 32 % failures (no contact or slip), 68 %
+   collisions. The power grasp of a 6 cm cube (``tests/sim/test_trial.py``) and a grid on a
+   7 cm train box succeed only with a 2-3 cm gap between palm plane and surface and the object
+   top 6-7 cm along the fingers; hence ``d ~ U[1.5, 3.5] cm``, measured at the grasp point
+   :data:`GRASP_OFFSET_M`, not at the palm origin (0.9 % success, 89 % collisions).
+3. **Noise pivot.** Roll and tilts rotate the hand about the grasp point rather than the
+   ``palm_link`` origin, 6.5 cm away from it (a ±0.7 rad roll about the origin would move the
+   grasp point by up to 4.5 cm).
+4. **Centring along the fingers** (``centre_on_cloud``): successes need the object's far side
+   within reach of the finger hooks. Among the collision-free grasps, aligning the cloud
+   centroid at 6 cm along the fingers raised success from 1.9 % to 3.9 % (train, one object per
+   family) and from 8.3 % to 11.7 % (similar split); over all grasps without rejection the
+   difference is within the noise (0.5 % vs 0.9 %). Weak evidence; kept as the default.
+5. **Collision rejection** (``reject_collisions``, off by default to keep exactly
+   ``num_grasps`` grasps): the cheap checker agrees with the simulator's placement check on
+   98 % of the grasps (it is slightly conservative: 3 mm inflated points); with it 4.9 % of the
+   returned grasps succeed on the train families and 2.5 % on YCB (5 % / 2.5 % collisions).
+
+Not reached: the 15 % success target. Even placed by hand, the palm-down grasp of a box
+succeeds in a region about 2 cm wide and 5 mm high; with the recipe's ±1 cm / ±0.7 rad noise
+and random surface points few grasps land in it.
 """
 
 from __future__ import annotations
@@ -34,10 +75,17 @@ from scipy.spatial.transform import Rotation
 from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.hand.joints import HALF_CLOSED_PRESHAPE, JOINT_NAMES_15, OPEN_PRESHAPE
-from service.typed import Float64Array
+from service.typed import BoolArray, Float64Array
 from service.validation import as_finite_array, as_points
 
 BaseRoll = Literal["principal_axis", "uniform"]
+Approach = Literal["palm", "fingers"]
+
+GRASP_OFFSET_M: tuple[float, float] = (0.065, -0.005)
+"""(x, y) [m] in ``palm_link`` of the grasp point in the palm plane (z = 0): under the
+proximal phalanges of the middle fingers, where a grid of palm-down grasps of a 6-7 cm box puts
+the top of the object in the successful grasps (``tests/sim/test_trial.py``: cube centre at
+(0.06, -0.005, -0.06))."""
 
 _PARALLEL_LIMIT = 0.3
 """A reference direction whose tangent-plane projection is shorter than this (|sin| of its
@@ -45,29 +93,59 @@ angle to the normal, i.e. within ~17 degrees of it) is replaced by the next one.
 
 
 class HeuristicSettings(BaseModel):
-    """Parameters of the heuristic sampler; defaults are the original's (method doc §12)."""
+    """Parameters of the heuristic sampler; defaults are our measured adaptation of the
+    original's (method doc §12), see the module docstring for each departure."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    min_distance_m: float = Field(default=0.045, ge=0.0)
-    """Closest palm distance from the surface point along the normal [m]."""
-    max_distance_m: float = Field(default=0.115, ge=0.0)
-    """Farthest palm distance from the surface point along the normal [m]."""
+    approach: Approach = "palm"
+    """``"palm"``: palm_link +z along the outward normal (the palm faces the surface).
+    ``"fingers"``: palm_link +x along the inward normal, the literal original reading."""
+    min_distance_m: float = Field(default=0.015, ge=0.0)
+    """Closest distance [m] of the grasp point from the surface point along the normal
+    (the original: 0.045, measured at the palm origin)."""
+    max_distance_m: float = Field(default=0.035, ge=0.0)
+    """Farthest distance [m] of the grasp point from the surface point along the normal
+    (the original: 0.115)."""
+    grasp_offset_m: tuple[float, float] = GRASP_OFFSET_M
+    """(x, y) [m] in palm_link of the point placed over the surface point (``"palm"`` only;
+    ``"fingers"`` places the palm origin, as the original)."""
+    centre_on_cloud: bool = True
+    """``"palm"`` only: slide the hand along palm +x so that the cloud centroid lies at
+    ``centre_along_fingers_m`` along the fingers."""
+    centre_along_fingers_m: float = 0.06
+    """[m] along palm +x where ``centre_on_cloud`` puts the cloud centroid."""
     position_noise_m: float = Field(default=0.01, ge=0.0)
     """Half-width of the uniform noise added to each palm coordinate [m]."""
     roll_noise_rad: float = Field(default=0.7, ge=0.0)
     """Half-width of the uniform roll noise about the approach axis [rad]."""
     pitch_noise_rad: float = Field(default=0.3, ge=0.0)
-    """Half-width of the uniform pitch noise about palm +y [rad]."""
+    """Half-width of the uniform tilt noise about palm +y [rad]."""
     yaw_noise_rad: float = Field(default=0.3, ge=0.0)
-    """Half-width of the uniform yaw noise about palm +z [rad]."""
+    """Half-width of the uniform tilt noise about the third palm axis [rad] (palm +x for
+    ``"palm"``, palm +z for ``"fingers"``)."""
     base_roll: BaseRoll = "principal_axis"
     """How the roll about the approach axis is centred, see the module docstring."""
+    min_half_closed: float = Field(default=0.0, ge=0.0, le=1.0)
+    """Lower end of the pre-shape weight ``w`` (0 = open)."""
+    max_half_closed: float = Field(default=1.0, ge=0.0, le=1.0)
+    """Upper end of the pre-shape weight ``w`` (1 = half closed)."""
+    reject_collisions: bool = False
+    """Discard candidates whose pre-shaped hand overlaps the cloud or ``support_plane``
+    (cheap checker) and draw new ones; fewer than ``num_grasps`` grasps are returned when
+    ``max_candidates_per_grasp * num_grasps`` draws do not give enough."""
+    support_plane: tuple[float, float, float, float] | None = None
+    """``(nx, ny, nz, offset)`` of the table in the cloud's frame (points ``p`` with
+    ``n @ p < offset`` are inside), checked with ``reject_collisions``."""
+    max_candidates_per_grasp: int = Field(default=100, ge=1)
+    """Draw limit per requested grasp with ``reject_collisions``."""
 
     @model_validator(mode="after")
     def _ordered(self) -> HeuristicSettings:
         if self.max_distance_m < self.min_distance_m:
             raise ValueError("max_distance_m must be >= min_distance_m")
+        if self.max_half_closed < self.min_half_closed:
+            raise ValueError("max_half_closed must be >= min_half_closed")
         return self
 
 
@@ -127,19 +205,81 @@ def _reference_y(approach: Float64Array, axes: Float64Array) -> Float64Array:
 
 
 def _base_rotations(
-    normals: Float64Array, axes: Float64Array, rng: np.random.Generator, base_roll: BaseRoll
+    normals: Float64Array,
+    axes: Float64Array,
+    rng: np.random.Generator,
+    base_roll: BaseRoll,
+    approach: Approach,
 ) -> Float64Array:
-    """(M, 3, 3) palm orientations before noise: x = -n, y from the reference direction."""
-    x = -normals
-    y = _reference_y(x, axes)
+    """(M, 3, 3) palm orientations before noise.
+
+    ``"palm"``: z = n, y from the reference direction, x = y × z. ``"fingers"``: x = -n,
+    y from the reference direction, z = x × y. Then the base roll about the approach axis.
+    """
+    axis = normals if approach == "palm" else -normals
+    y = _reference_y(axis, axes)
     if base_roll == "uniform":
-        angle = rng.uniform(0.0, 2.0 * np.pi, len(x))
+        angle = rng.uniform(0.0, 2.0 * np.pi, len(axis))
     else:  # only which side the thumb is on
-        angle = np.pi * rng.integers(0, 2, len(x)).astype(np.float64)
-    z0 = np.cross(x, y)
-    y = np.cos(angle)[:, None] * y + np.sin(angle)[:, None] * z0
-    z = np.cross(x, y)
-    return np.stack([x, y, z], axis=2)
+        angle = np.pi * rng.integers(0, 2, len(axis)).astype(np.float64)
+    other = np.cross(axis, y)
+    y = np.cos(angle)[:, None] * y + np.sin(angle)[:, None] * other
+    if approach == "palm":
+        return np.stack([np.cross(y, axis), y, axis], axis=2)
+    return np.stack([axis, y, np.cross(axis, y)], axis=2)
+
+
+def _draw(
+    cloud: Float64Array,
+    unit_normals: Float64Array,
+    count: int,
+    config: HeuristicSettings,
+    generator: np.random.Generator,
+    frame_id: str,
+) -> GraspBatch:
+    """``count`` candidates, without collision rejection."""
+    index = generator.choice(len(cloud), size=count, replace=count > len(cloud))
+    anchor, normal = cloud[index], unit_normals[index]
+    distance = generator.uniform(config.min_distance_m, config.max_distance_m, count)
+    noise = generator.uniform(-config.position_noise_m, config.position_noise_m, (count, 3))
+    base = _base_rotations(
+        normal, principal_axes(cloud), generator, config.base_roll, config.approach
+    )
+    angles = np.stack(
+        [
+            generator.uniform(-config.roll_noise_rad, config.roll_noise_rad, count),
+            generator.uniform(-config.pitch_noise_rad, config.pitch_noise_rad, count),
+            generator.uniform(-config.yaw_noise_rad, config.yaw_noise_rad, count),
+        ],
+        axis=1,
+    )
+    # Intrinsic, about the palm's own axes: roll about the approach axis first.
+    order = "ZYX" if config.approach == "palm" else "XYZ"
+    rotations = np.einsum("nij,njk->nik", base, Rotation.from_euler(order, angles).as_matrix())
+    translations = anchor + distance[:, None] * normal + noise
+    if config.approach == "palm":
+        offset = np.array([*config.grasp_offset_m, 0.0])
+        translations = translations - rotations @ offset  # rotated about the grasp point
+        if config.centre_on_cloud:
+            fingers = rotations[:, :, 0]
+            along = np.einsum("ni,ni->n", cloud.mean(axis=0) - translations, fingers)
+            translations = translations + (along - config.centre_along_fingers_m)[:, None] * fingers
+    weight = generator.uniform(config.min_half_closed, config.max_half_closed, count)[:, None]
+    joints = (1.0 - weight) * OPEN_PRESHAPE + weight * HALF_CLOSED_PRESHAPE
+    return GraspBatch(rotations, translations, joints, frame_id, JOINT_NAMES_15)
+
+
+def _collision_free(
+    batch: GraspBatch, cloud: Float64Array, plane: tuple[float, float, float, float] | None
+) -> BoolArray:
+    """(M,) bool: the candidates whose pre-shaped hand overlaps neither cloud nor plane."""
+    from service.pipeline.collision import CollisionScene, SupportPlane, check_hand_collisions
+
+    support = None if plane is None else SupportPlane(np.array(plane[:3]), plane[3])
+    scene = CollisionScene(cloud=cloud, plane=support)
+    result = check_hand_collisions(batch.as_matrices(), batch.joints, scene, report_links=False)
+    free: BoolArray = ~result.in_collision
+    return free
 
 
 def sample_heuristic_grasps(
@@ -152,7 +292,7 @@ def sample_heuristic_grasps(
     frame_id: str = "object",
     settings: HeuristicSettings | None = None,
 ) -> GraspBatch:
-    """Sample grasps around a (partial) point cloud with the original heuristic.
+    """Sample grasps around a (partial) point cloud with the (adapted) original heuristic.
 
     Arguments:
         points: (N, 3) float [m], the observed cloud in some frame F.
@@ -163,40 +303,47 @@ def sample_heuristic_grasps(
         rng: Random generator to draw from (advanced in place); or give ``seed``.
         seed: Seed for a fresh generator; with neither, the draw is not reproducible.
         frame_id: The name of F, stored in the batch.
-        settings: Distances and noise (defaults: the original's, :class:`HeuristicSettings`).
+        settings: Distances, noise, convention (defaults: :class:`HeuristicSettings`).
 
     Returns:
-        A :class:`GraspBatch` of M grasps in F: ``palm_link`` poses and 15 pre-shape joints in
-        :data:`~service.hand.joints.JOINT_NAMES_15` order.
+        A :class:`GraspBatch` of M grasps in F (fewer only with ``reject_collisions``, when
+        not enough collision-free candidates were found): ``palm_link`` poses and 15
+        pre-shape joints in :data:`~service.hand.joints.JOINT_NAMES_15` order.
 
     Raises:
         InvalidPointCloud: ``points`` is not a finite (N, 3) array with N >= 1.
         InvalidInput: ``normals`` does not match ``points`` or has NaN/inf or zero rows;
             ``num_grasps`` is not an integer >= 1; both ``rng`` and ``seed`` are given; an
-            empty ``frame_id``. Each names the argument.
+            empty ``frame_id``; no collision-free candidate at all with
+            ``reject_collisions``. Each names the argument.
     """
     cloud, unit_normals, count = _validate(points, normals, num_grasps)
     config = settings if settings is not None else HeuristicSettings()
     generator = _make_rng(rng, seed)
     if not frame_id:
         raise InvalidInput("frame_id: must name the frame of the cloud", field="frame_id")
-    index = generator.choice(len(cloud), size=count, replace=count > len(cloud))
-    anchor, normal = cloud[index], unit_normals[index]
-    distance = generator.uniform(config.min_distance_m, config.max_distance_m, count)
-    noise = generator.uniform(-config.position_noise_m, config.position_noise_m, (count, 3))
-    translations = anchor + distance[:, None] * normal + noise
-    base = _base_rotations(normal, principal_axes(cloud), generator, config.base_roll)
-    angles = np.stack(
-        [
-            generator.uniform(-config.roll_noise_rad, config.roll_noise_rad, count),
-            generator.uniform(-config.pitch_noise_rad, config.pitch_noise_rad, count),
-            generator.uniform(-config.yaw_noise_rad, config.yaw_noise_rad, count),
-        ],
-        axis=1,
+    if not config.reject_collisions:
+        return _draw(cloud, unit_normals, count, config, generator, frame_id)
+    kept: list[GraspBatch] = []
+    found, drawn = 0, 0
+    budget = config.max_candidates_per_grasp * count
+    while found < count and drawn < budget:
+        size = min(budget - drawn, max(64, 4 * (count - found)))
+        batch = _draw(cloud, unit_normals, size, config, generator, frame_id)
+        drawn += size
+        free = np.flatnonzero(_collision_free(batch, cloud, config.support_plane))
+        take = free[: count - found]
+        if len(take):
+            kept.append(batch[take])
+            found += len(take)
+    if not kept:
+        raise InvalidInput(
+            f"settings: no collision-free grasp in {drawn} candidates", field="settings"
+        )
+    return GraspBatch(
+        np.concatenate([b.rotations for b in kept]),
+        np.concatenate([b.translations for b in kept]),
+        np.concatenate([b.joints for b in kept]),
+        frame_id,
+        JOINT_NAMES_15,
     )
-    # Intrinsic x-y-z: R = R0 Rx(roll) Ry(pitch) Rz(yaw), each about the palm's own axes.
-    noise_rotation = Rotation.from_euler("XYZ", angles).as_matrix()
-    rotations = np.einsum("nij,njk->nik", base, noise_rotation)
-    weight = generator.uniform(0.0, 1.0, count)[:, None]
-    joints = (1.0 - weight) * OPEN_PRESHAPE + weight * HALF_CLOSED_PRESHAPE
-    return GraspBatch(rotations, translations, joints, frame_id, JOINT_NAMES_15)

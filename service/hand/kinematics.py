@@ -33,15 +33,18 @@ ROTATION_TOLERANCE = 1e-6
 """Largest accepted deviation of ``R^T R`` from identity, ``det R`` from 1 and of the bottom
 row from (0, 0, 0, 1); looser than float64 round-off, tight enough to reject non-rotations."""
 
-APPROACH_AXIS: Float64Array = np.array([1.0, 0.0, 0.0])
-"""(3,) float, the approach direction in ``palm_link``: +x points from the palm into the grasp
-aperture, between the thumb (on the -z side) and the four fingers (on the +z side), so an
-object is approached along +x and the palm's +x is aligned with the *inward* surface normal
-(minus the outward normal). Found from the geometry, see ``docs/hand.md``."""
+APPROACH_AXIS: Float64Array = np.array([0.0, 0.0, -1.0])
+"""(3,) float, the approach direction in ``palm_link``: -z, the palm's inner side (base_link
++x to within 18 degrees). A grasp approaches an object with the palm facing it, palm_link +z
+along the *outward* surface normal; the open fingers then lie along +x, across the surface,
+and close over the object toward -z. Measured in our simulator (``docs/hand.md``): the
+original reading, +x into the surface, puts 99 % of the heuristic grasps in collision (the
+open fingers reach 15 cm along +x), while palm-facing grasps lift objects (the power grasp of
+``tests/sim/test_trial.py``)."""
 
 FLEXION_SIDE: Float64Array = np.array([0.0, 0.0, -1.0])
 """(3,) float, in ``palm_link``: the four fingers flex toward -z (toward the thumb); this is
-the palm's inner normal (base_link +x) to within 18 degrees."""
+the palm's inner normal (base_link +x) to within 18 degrees, and the approach axis."""
 
 _T_BASE_PALM = origin_matrix(HAND_PARAMS.palm_link_origin)
 _T_PALM_BASE = np.linalg.inv(_T_BASE_PALM)

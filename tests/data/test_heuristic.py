@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.data.heuristic import HeuristicSettings, sample_heuristic_grasps
+from service.data.heuristic import GRASP_OFFSET_M, HeuristicSettings, sample_heuristic_grasps
 from service.errors import InvalidInput, InvalidPointCloud
+from service.geometry.grasps import GraspBatch
 from service.hand.joints import (
     HALF_CLOSED_PRESHAPE,
     JOINT_NAMES_15,
@@ -17,8 +18,10 @@ from service.hand.joints import (
 from service.hand.kinematics import APPROACH_AXIS
 
 NOISE = 0.01
-# Pitch and yaw noise tilt the approach axis: its x component stays >= cos(0.3)^2.
+# Pitch and yaw noise tilt the approach axis: its alignment with -n stays >= cos(0.3)^2.
 MIN_ALIGNMENT = np.cos(0.3) ** 2
+FIXED = HeuristicSettings(centre_on_cloud=False)  # the grasp point stays over the surface point
+OFFSET = np.array([*GRASP_OFFSET_M, 0.0])
 
 
 def sphere(radius: float = 0.04, count: int = 500, seed: int = 0) -> np.ndarray:
@@ -38,35 +41,62 @@ def approach_axes(batch_rotations: np.ndarray) -> np.ndarray:
     return batch_rotations @ APPROACH_AXIS
 
 
-def test_palms_lie_4_5_to_11_5_cm_along_the_normal_of_a_plane() -> None:
+def grasp_points(batch: GraspBatch) -> np.ndarray:
+    """(M, 3) the grasp point (GRASP_OFFSET_M in the palm plane) of each grasp."""
+    return batch.translations + batch.rotations @ OFFSET
+
+
+def test_grasp_points_lie_1_5_to_3_5_cm_along_the_normal_of_a_plane() -> None:
     points, normals = plane()
-    batch = sample_heuristic_grasps(points, normals, 2000, seed=1)
-    height = batch.translations[:, 2]  # distance along the normal +z
-    assert height.min() >= 0.045 - NOISE and height.max() <= 0.115 + NOISE
-    assert height.min() < 0.05 and height.max() > 0.11  # the whole range is used
+    batch = sample_heuristic_grasps(points, normals, 2000, seed=1, settings=FIXED)
+    height = grasp_points(batch)[:, 2]  # distance along the normal +z
+    assert height.min() >= 0.015 - NOISE and height.max() <= 0.035 + NOISE
+    assert height.min() < 0.01 and height.max() > 0.04  # the whole range is used
 
 
-def test_palms_lie_at_the_right_distance_from_a_sphere() -> None:
+def test_grasp_points_lie_at_the_right_distance_from_a_sphere() -> None:
     radius = 0.04
-    batch = sample_heuristic_grasps(sphere(radius), sphere(radius) / radius, 2000, seed=2)
-    # The surface point is p, the palm p + d n + noise with |noise| <= sqrt(3) cm.
-    gap = np.linalg.norm(batch.translations, axis=1) - radius
+    points = sphere(radius)
+    batch = sample_heuristic_grasps(points, points / radius, 2000, seed=2, settings=FIXED)
+    # The surface point is p, the grasp point p + d n + noise with |noise| <= sqrt(3) cm.
+    gap = np.linalg.norm(grasp_points(batch), axis=1) - radius
     bound = NOISE * np.sqrt(3)
-    assert gap.min() >= 0.045 - bound and gap.max() <= 0.115 + bound
+    assert gap.min() >= 0.015 - bound and gap.max() <= 0.035 + bound
 
 
-def test_approach_axes_point_into_the_object() -> None:
+def test_centre_on_cloud_puts_the_centroid_along_the_fingers() -> None:
+    points, normals = plane()
+    batch = sample_heuristic_grasps(points, normals, 500, seed=3)
+    along = np.einsum(
+        "ni,ni->n", points.mean(axis=0) - batch.translations, batch.rotations[:, :, 0]
+    )
+    assert np.allclose(along, 0.06)
+
+
+def test_the_palm_faces_the_surface() -> None:
     points = sphere()
-    batch = sample_heuristic_grasps(points, points, 1000, seed=3)
+    batch = sample_heuristic_grasps(points, points, 1000, seed=3, settings=FIXED)
     approach = approach_axes(batch.rotations)
-    inward = -batch.translations / np.linalg.norm(batch.translations, axis=1, keepdims=True)
+    inward = -grasp_points(batch) / np.linalg.norm(grasp_points(batch), axis=1, keepdims=True)
     # Against the outward normal of the chosen point, hence roughly toward the centre.
-    assert np.all(np.einsum("ni,ni->n", approach, inward) > 0.8)
+    assert np.all(np.einsum("ni,ni->n", approach, inward) > 0.7)
     points_plane, normals_plane = plane()
     flat = sample_heuristic_grasps(points_plane, normals_plane, 1000, seed=3)
     down = approach_axes(flat.rotations) @ np.array([0.0, 0.0, -1.0])
     assert down.min() >= MIN_ALIGNMENT - 1e-9
     assert down.min() < 0.95  # the pitch / yaw noise is there
+    # the palm's +z is the outward normal: the fingers lie across the surface
+    assert np.all(np.abs(flat.rotations[:, 2, 0]) < np.sin(0.3 * np.sqrt(2)) + 1e-9)
+
+
+def test_fingers_approach_keeps_the_literal_original() -> None:
+    points, normals = plane()
+    original = HeuristicSettings(approach="fingers", min_distance_m=0.045, max_distance_m=0.115)
+    batch = sample_heuristic_grasps(points, normals, 2000, seed=4, settings=original)
+    height = batch.translations[:, 2]  # the palm origin itself, 4.5-11.5 cm out
+    assert height.min() >= 0.045 - NOISE and height.max() <= 0.115 + NOISE
+    into = batch.rotations[:, :, 0] @ np.array([0.0, 0.0, -1.0])  # palm +x into the surface
+    assert into.min() >= MIN_ALIGNMENT - 1e-9
 
 
 def test_roll_is_centred_on_the_principal_axis() -> None:
@@ -76,7 +106,8 @@ def test_roll_is_centred_on_the_principal_axis() -> None:
     normals = np.tile([0.0, 0.0, 1.0], (600, 1))
     batch = sample_heuristic_grasps(points, normals, 3000, seed=4)
     y = batch.rotations[:, :, 1]
-    # Angle of palm +y from the strip's long axis, ignoring the random thumb side (mod pi).
+    # Angle of palm +y from the strip's long axis, ignoring the random thumb side (mod pi):
+    # the fingers (palm +x) close across the strip's short side.
     offset = np.mod(np.arctan2(y[:, 1], y[:, 0]) + np.pi / 2, np.pi) - np.pi / 2
     tilt = 0.3 * np.sqrt(2)  # pitch / yaw noise can add a little heading change
     assert np.abs(offset).max() <= 0.7 + tilt
@@ -88,6 +119,24 @@ def test_roll_is_centred_on_the_principal_axis() -> None:
     heading = np.arctan2(uniform.rotations[:, 1, 1], uniform.rotations[:, 0, 1])
     counts, _ = np.histogram(heading, bins=8, range=(-np.pi, np.pi))
     assert counts.min() > 150  # roughly uniform
+
+
+def test_collision_rejection_returns_collision_free_grasps() -> None:
+    pytest.importorskip("fcl")
+    from service.pipeline.collision import CollisionScene, SupportPlane, check_hand_collisions
+
+    points = sphere(0.03, 400) + [0.0, 0.0, 0.03]  # a ball resting on the table z = 0
+    normals = points - [0.0, 0.0, 0.03]
+    scene = CollisionScene(cloud=points, plane=SupportPlane(np.array([0.0, 0.0, 1.0]), 0.0))
+    raw = sample_heuristic_grasps(points, normals, 200, seed=5)
+    raw_hits = check_hand_collisions(raw.as_matrices(), raw.joints, scene).in_collision
+    assert raw_hits.mean() > 0.3  # without rejection many candidates collide
+    settings = HeuristicSettings(reject_collisions=True, support_plane=(0.0, 0.0, 1.0, 0.0))
+    kept = sample_heuristic_grasps(points, normals, 50, seed=5, settings=settings)
+    assert len(kept) == 50
+    assert not check_hand_collisions(kept.as_matrices(), kept.joints, scene).in_collision.any()
+    again = sample_heuristic_grasps(points, normals, 50, seed=5, settings=settings)
+    assert np.array_equal(kept.translations, again.translations)
 
 
 def test_rotations_are_proper_and_frame_is_kept() -> None:
@@ -168,3 +217,7 @@ def test_rng_and_seed_together_are_rejected() -> None:
 def test_settings_are_validated() -> None:
     with pytest.raises(ValueError, match="max_distance_m"):
         HeuristicSettings(min_distance_m=0.2, max_distance_m=0.1)
+    with pytest.raises(ValueError, match="max_half_closed"):
+        HeuristicSettings(min_half_closed=0.8, max_half_closed=0.2)
+    with pytest.raises(ValueError):
+        HeuristicSettings(approach="thumb")  # type: ignore[arg-type]

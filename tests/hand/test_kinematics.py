@@ -223,24 +223,28 @@ def test_palm_boxes_leave_finger_roots_free() -> None:
 
 
 def test_palm_link_approach_axis() -> None:
-    """+x of palm_link points into the grasp aperture; the fingers flex toward -z."""
+    """The hand approaches along palm_link -z (palm facing the object); fingers lie along +x
+    and flex toward -z, the approach side."""
     for preshape in (OPEN_PRESHAPE, HALF_CLOSED_PRESHAPE):
         poses = forward_kinematics(np.eye(4), preshape)  # expressed in palm_link
         tips = np.stack([poses.pose(f"{f}_tip_link")[0, :3, 3] for f in FINGERS])
-        centre = tips.mean(axis=0)
-        assert np.degrees(np.arccos(centre @ APPROACH_AXIS / np.linalg.norm(centre))) < 25.0
+        # the fingertips lie ahead along +x, across the approach axis
+        assert np.all(tips[:, 0] > 0.1)
+        assert np.all(np.abs(tips @ APPROACH_AXIS) < 0.07)
     open_poses = forward_kinematics(np.eye(4), np.zeros(15))
     bent_poses = forward_kinematics(np.eye(4), np.where(np.arange(15) % 3 == 1, 0.2, 0.0))
     for finger in FINGERS[1:]:
         tip = f"{finger}_tip_link"
         move = bent_poses.pose(tip)[0, :3, 3] - open_poses.pose(tip)[0, :3, 3]
         assert move @ FLEXION_SIDE > 0.5 * np.linalg.norm(move)  # mostly toward -z
-    # the thumb root lies on the -z side of the aperture, the finger roots on +z
+        assert move @ APPROACH_AXIS > 0.5 * np.linalg.norm(move)  # onto the approached object
+    # the thumb root lies on the -z (object) side, the finger roots on +z
     roots = {f: open_poses.pose(f"{f}_basecover_link")[0, :3, 3] for f in FINGERS}
     assert roots["Thumb"][2] < 0.0 < min(roots[f][2] for f in FINGERS[1:])
     # the palm's inner normal (base_link +x, the side the fingers flex toward) is -z
     inner = palm_to_base()[:3, :3].T @ np.array([1.0, 0.0, 0.0])
     assert np.degrees(np.arccos(inner @ FLEXION_SIDE)) < 20.0
+    assert np.degrees(np.arccos(inner @ APPROACH_AXIS)) < 20.0
 
 
 def test_open_preshape_fingers_do_not_overlap() -> None:

@@ -10,8 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import numpy as np
-
 from service.geometry.grasps import GraspBatch
 from service.typed import BoolArray, Float32Array, Float64Array
 

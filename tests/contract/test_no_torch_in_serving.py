@@ -15,7 +15,13 @@ from pathlib import Path
 
 import service
 
-SERVING_PACKAGES = ("service.hand", "service.geometry", "service.pipeline", "service.sim")
+SERVING_PACKAGES = (
+    "service.hand",
+    "service.geometry",
+    "service.pipeline",
+    "service.runtime",
+    "service.sim",
+)
 SERVING_MODULES_OUTSIDE_PACKAGES = ("service.errors", "service.typed", "service.validation")
 
 PROBE = """

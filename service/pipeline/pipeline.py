@@ -1,0 +1,562 @@
+"""``GraspPipeline``: one model version's framework-free generate / evaluate path.
+
+Stages (engineering guide 1; each a small function in its own module, timed here):
+
+1. **validate** the request (fields named in every error);
+2. **bps**: centre the cloud on its centroid and BPS-encode it (:mod:`.encoding`);
+3. **encoder**: BPS distances -> feature (once per request);
+4. **prior_flow** / **grasp_flow**: seeded noise -> latents -> encoded grasps with log p(z | x)
+   and log p(g | z) (:mod:`.sampling`); the cnf variant has no Prior Flow and conditions its
+   flow on the feature;
+5. **decode**: flow vectors -> palm poses and joints in the centroid frame
+   (:mod:`.decoding`); joints are clipped to the hand's limits (a sample may stray slightly
+   beyond them; the clipped pre-shape is what the hand can execute and what is checked for
+   collisions); non-finite samples are dropped;
+6. **evaluate**: the evaluator graph on every sample, the BPS row broadcast (once per
+   request);
+7. **rank**: min-max view certainty, fused score, stable top-k (:mod:`.ranking`), and the
+   object uncertainty (:mod:`.uncertainty`);
+8. **collision** (when a scene is given): the top-k in the request frame against the
+   request's plane, boxes and (optionally) its own cloud (:mod:`.collision`);
+9. **transform**: centroid frame -> request frame -> optional target frame.
+
+``evaluate()`` scores caller-supplied grasps. The Grasp Flow density log p(g | z) needs a
+latent, which a supplied grasp does not come with: for FFHFlow-lvm the pipeline draws
+``evaluate_latents`` latents from the Prior Flow (fixed seed ``evaluate_seed``, so the
+answer is deterministic) and reports, per grasp, the **maximum** over them of
+log p(g | z_j), i.e. the density under the most plausible of the sampled latents, which is on
+the scale of what ``generate()`` reports for its own samples (``evaluate_reduction =
+"logmeanexp"`` instead gives the Monte-Carlo estimate of the marginal log p(g | x), which is
+systematically lower). For the cnf the density is log p(g | x) directly.
+
+The pipeline never imports torch or onnxruntime; it runs graphs through a
+:class:`~service.pipeline.encoding.GraphRunner`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal, TypeVar
+
+import numpy as np
+
+from service.errors import GraspServiceError, InvalidInput, PayloadTooLarge
+from service.geometry.bps import BpsEncoder
+from service.geometry.grasps import GraspBatch
+from service.geometry.rotations import check_transform
+from service.hand.joints import JOINT_NAMES_15, LOWER_15, UPPER_15, check_joint_limits
+from service.pipeline import decoding, ranking, sampling, uncertainty
+from service.pipeline.collision import (
+    DEFAULT_CLOUD_RADIUS,
+    CollisionScene,
+    ObstacleBox,
+    SupportPlane,
+    check_hand_collisions,
+)
+from service.pipeline.encoding import EncodedCloud, GraphRunner, cloud_feature, encode_cloud
+from service.typed import Float32Array, Float64Array
+from service.types import (
+    CollisionFlags,
+    EvaluateRequest,
+    EvaluateResult,
+    GenerateRequest,
+    GenerateResult,
+    GraspScores,
+    SceneSpec,
+)
+from service.validation import as_finite_array, as_points
+
+if TYPE_CHECKING:
+    from service.runtime.manifest import ModelManifest
+
+T = TypeVar("T")
+
+SUPPORTED_KINDS = ("lvm", "cnf")
+DEFAULT_MAX_SAMPLES = 1000
+DEFAULT_MAX_POINTS = 100_000
+DEFAULT_MIN_POINTS = 10
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    """Limits and knobs of a pipeline (serving-conventions.md section 3 for the limits).
+
+    Attributes:
+        min_points: Fewest points a cloud may have.
+        max_points: Most points a cloud may have (more -> 413).
+        max_samples: Largest ``num_samples`` (and most grasps to evaluate).
+        bps_voxel_size: [m] voxel reduction before BPS encoding; None = the manifest's
+            ``bps.voxel_size`` (exact encoding when that is absent). A model is only valid
+            with the encoding it was trained with: override for experiments only.
+        cloud_radius: [m] inflation of each cloud point in the collision check.
+        evaluate_latents: Prior Flow latents per ``evaluate()`` request (lvm).
+        evaluate_reduction: How log p(g | z_j) over those latents becomes one number.
+        evaluate_seed: Seed of those latents' noise (fixed: evaluate is deterministic).
+        clip_joints: Clip sampled joints to the hand's limits.
+    """
+
+    min_points: int = DEFAULT_MIN_POINTS
+    max_points: int = DEFAULT_MAX_POINTS
+    max_samples: int = DEFAULT_MAX_SAMPLES
+    bps_voxel_size: float | None = None
+    cloud_radius: float = DEFAULT_CLOUD_RADIUS
+    evaluate_latents: int = 8
+    evaluate_reduction: Literal["max", "logmeanexp"] = "max"
+    evaluate_seed: int = 0
+    clip_joints: bool = True
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.min_points <= self.max_points:
+            raise InvalidInput("min_points: must be >= 1 and <= max_points", field="min_points")
+        if self.max_samples < 1:
+            raise InvalidInput("max_samples: must be >= 1", field="max_samples")
+        if self.evaluate_latents < 1:
+            raise InvalidInput("evaluate_latents: must be >= 1", field="evaluate_latents")
+        if self.evaluate_reduction not in ("max", "logmeanexp"):
+            raise InvalidInput(
+                "evaluate_reduction: 'max' or 'logmeanexp'", field="evaluate_reduction"
+            )
+
+
+class _Timer:
+    """Per-stage wall times [ms], accumulated by stage name."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+
+    def run(self, name: str, function: Callable[[], T]) -> T:
+        with self.stage(name):
+            return function()
+
+
+@dataclass(frozen=True)
+class _Generate:
+    """A validated generate request."""
+
+    points: Float64Array
+    num_samples: int
+    top_k: int
+    epsilon: float
+    seed: int | None
+    target: Float64Array | None
+    request_frame: str
+    response_frame: str
+    scene: SceneSpec | None
+
+
+def _count(value: object, field: str, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise InvalidInput(f"{field}: must be an integer, got {value!r}", field=field)
+    if not low <= int(value) <= high:
+        raise InvalidInput(f"{field}: must lie in [{low}, {high}], got {value}", field=field)
+    return int(value)
+
+
+def _frame(value: object, field: str) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise InvalidInput(f"{field}: must be a non-empty frame name", field=field)
+    return value
+
+
+def collision_scene(
+    spec: SceneSpec, cloud: Float64Array, *, cloud_radius: float = DEFAULT_CLOUD_RADIUS
+) -> CollisionScene:
+    """A :class:`CollisionScene` from a request's :class:`SceneSpec` (all in the request frame).
+
+    Arguments:
+        spec: The request's scene.
+        cloud: (N, 3) [m] the request's points (used when ``spec.use_cloud``).
+        cloud_radius: [m] inflation of each point.
+
+    Raises:
+        InvalidInput: A malformed scene; the field is prefixed ``scene.``.
+    """
+    if not isinstance(spec, SceneSpec):
+        raise InvalidInput("scene: must be a SceneSpec or None", field="scene")
+    try:
+        plane = None
+        has_point = spec.support_plane_point is not None
+        has_normal = spec.support_plane_normal is not None
+        if has_point != has_normal:
+            raise InvalidInput(
+                "support_plane_point and support_plane_normal go together",
+                field="support_plane_normal" if has_point else "support_plane_point",
+            )
+        if has_point:
+            point = as_finite_array(
+                spec.support_plane_point, name="support_plane_point", shape=(3,)
+            )
+            normal = as_finite_array(
+                spec.support_plane_normal, name="support_plane_normal", shape=(3,)
+            )
+            norm = float(np.linalg.norm(normal))
+            if norm < 1e-9:
+                raise InvalidInput(
+                    "support_plane_normal: must be non-zero", field="support_plane_normal"
+                )
+            plane = SupportPlane(normal=normal, offset=float(normal @ point))
+        boxes = []
+        for i, box in enumerate(spec.boxes):
+            try:
+                boxes.append(ObstacleBox(box.name, box.half_extents, box.pose))
+            except InvalidInput as error:
+                raise InvalidInput(error.message, field=f"boxes[{i}]") from error
+            except AttributeError as error:
+                raise InvalidInput("not an ObstacleBoxSpec", field=f"boxes[{i}]") from error
+        return CollisionScene(
+            cloud=cloud if spec.use_cloud else None,
+            cloud_radius=cloud_radius,
+            plane=plane,
+            boxes=tuple(boxes),
+        )
+    except InvalidInput as error:
+        field = f"scene.{error.field}" if error.field else "scene"
+        raise InvalidInput(f"scene: {error.message}", field=field) from error
+
+
+def check_collisions(grasps: GraspBatch, scene: CollisionScene) -> CollisionFlags:
+    """Collision flags of ``grasps`` (in the scene's frame) with per-grasp contacts."""
+    result = check_hand_collisions(
+        grasps.as_matrices(), grasps.joints_in_order(JOINT_NAMES_15), scene, report_links=True
+    )
+    return CollisionFlags(in_collision=result.in_collision.copy(), contacts=result.contacts)
+
+
+def clip_joints(grasps: GraspBatch) -> GraspBatch:
+    """The batch with each joint clipped to the hand's limits."""
+    order = [JOINT_NAMES_15.index(name) for name in grasps.joint_names]
+    clipped = np.clip(grasps.joints, LOWER_15[order], UPPER_15[order])
+    return GraspBatch(
+        grasps.rotations, grasps.translations, clipped, grasps.frame_id, grasps.joint_names
+    )
+
+
+def _translation(offset: Float64Array) -> Float64Array:
+    transform = np.eye(4)
+    transform[:3, 3] = offset
+    return transform
+
+
+def _logmeanexp(values: Float64Array, axis: int) -> Float64Array:
+    peak = np.max(values, axis=axis, keepdims=True)
+    safe = np.where(np.isfinite(peak), peak, 0.0)
+    result: Float64Array = np.log(np.mean(np.exp(values - safe), axis=axis)) + np.squeeze(
+        safe, axis=axis
+    )
+    return result
+
+
+class GraspPipeline:
+    """The generate / evaluate pipeline of one FFHFlow (lvm or cnf) model version.
+
+    Arguments:
+        manifest: The version's validated manifest.
+        graphs: Its graphs (an ``OnnxGraphs`` or any :class:`GraphRunner`).
+        basis: (M, 3) float32 BPS basis [m] (the manifest's file, checksum verified).
+        name: Model name reported in results (default the manifest's).
+        version: Model version reported in results (default the manifest's).
+        settings: Limits and knobs.
+
+    Raises:
+        InvalidInput: A model kind this pipeline does not serve, or a basis that does not
+            match the manifest.
+    """
+
+    def __init__(
+        self,
+        manifest: ModelManifest,
+        graphs: GraphRunner,
+        *,
+        basis: Float32Array,
+        name: str | None = None,
+        version: str | None = None,
+        settings: PipelineSettings | None = None,
+    ) -> None:
+        if manifest.kind not in SUPPORTED_KINDS:
+            raise InvalidInput(
+                f"model: kind {manifest.kind!r} is not served (only {list(SUPPORTED_KINDS)})",
+                field="model",
+            )
+        self.manifest = manifest
+        self.graphs = graphs
+        self.settings = settings or PipelineSettings()
+        self.name = name or manifest.name
+        self.version = version or manifest.version
+        self.kind = manifest.kind
+        self.param = manifest.parameterisation()
+        voxel = self.settings.bps_voxel_size
+        self.encoder = BpsEncoder(basis, voxel_size=voxel or manifest.bps.voxel_size)
+        if self.encoder.size != manifest.bps.num_points:
+            raise InvalidInput(
+                f"bps_basis: {self.encoder.size} points, the manifest says "
+                f"{manifest.bps.num_points}",
+                field="bps_basis",
+            )
+        self.latent_dim: int | None = (
+            manifest.graphs["prior_sample"].width("latent") if self.kind == "lvm" else None
+        )
+        self.has_evaluator = manifest.has_evaluator
+        self.default_epsilon = float(manifest.ranking.epsilon) if self.has_evaluator else 0.0
+        block = manifest.uncertainty
+        self.object_calibration: uncertainty.Calibration | None = None
+        self.view_calibration: uncertainty.Calibration | None = None
+        if not block.placeholder and block.percentiles:
+            if block.object_log_prob:
+                self.object_calibration = uncertainty.Calibration(
+                    block.percentiles, block.object_log_prob, block.ood_threshold_percentile
+                )
+            if block.view_log_prob:
+                self.view_calibration = uncertainty.Calibration(
+                    block.percentiles, block.view_log_prob, block.ood_threshold_percentile
+                )
+
+    # ------------------------------------------------------------------ validation
+
+    def _points(self, value: object) -> Float64Array:
+        shape = np.shape(value) if isinstance(value, np.ndarray | list | tuple) else None
+        if shape and len(shape) >= 1 and shape[0] > self.settings.max_points:
+            raise PayloadTooLarge(
+                f"points: {shape[0]} points, at most {self.settings.max_points} allowed "
+                "(downsample the cloud)",
+                field="points",
+            )
+        return as_points(value, name="points", min_points=self.settings.min_points)
+
+    def _validate_generate(self, request: GenerateRequest) -> _Generate:
+        if not isinstance(request, GenerateRequest):
+            raise InvalidInput("request: expected a GenerateRequest", field="request")
+        request_frame = frame = _frame(request.frame_id, "frame_id")
+        points = self._points(request.points)
+        num_samples = _count(request.num_samples, "num_samples", 1, self.settings.max_samples)
+        top_k = _count(request.top_k, "top_k", 1, num_samples)
+        epsilon = (
+            self.default_epsilon
+            if request.epsilon is None
+            else ranking.check_epsilon(request.epsilon)
+        )
+        if request.seed is not None:
+            _count(request.seed, "seed", 0, 2**64 - 1)
+        target = None
+        if request.target_from_sensor is not None:
+            target = check_transform(request.target_from_sensor, name="target_from_sensor")
+            frame = _frame(request.target_frame_id, "target_frame_id")
+        elif request.target_frame_id is not None:
+            raise InvalidInput(
+                "target_frame_id: given without target_from_sensor", field="target_frame_id"
+            )
+        if request.scene is not None and not isinstance(request.scene, SceneSpec):
+            raise InvalidInput("scene: must be a SceneSpec or None", field="scene")
+        return _Generate(
+            points=points,
+            num_samples=num_samples,
+            top_k=top_k,
+            epsilon=epsilon,
+            seed=None if request.seed is None else int(request.seed),
+            target=target,
+            request_frame=request_frame,
+            response_frame=frame,
+            scene=request.scene,
+        )
+
+    # ------------------------------------------------------------------ stages
+
+    def _encode(self, points: Float64Array, timer: _Timer) -> tuple[EncodedCloud, Float32Array]:
+        cloud = timer.run("bps", lambda: encode_cloud(points, self.encoder))
+        feature = timer.run("encoder", lambda: cloud_feature(self.graphs, cloud.bps))
+        return cloud, feature
+
+    def _evaluator(self, bps: Float32Array, grasps: GraspBatch) -> Float64Array:
+        """(K,) p(success) of centroid-frame grasps (NaN when the model has no evaluator)."""
+        if not self.has_evaluator:
+            return np.full(len(grasps), math.nan)
+        pose = decoding.evaluator_pose(grasps)
+        out = self.graphs.run("evaluator", {"bps": bps, "pose": pose})["probability"]
+        return out.astype(np.float64).reshape(-1)
+
+    # ------------------------------------------------------------------ generate
+
+    def generate(self, request: GenerateRequest) -> GenerateResult:
+        """Sample, score, rank and (optionally) collision-check grasps for one object.
+
+        Non-finite samples (possible far in the tails of a flow) are dropped before ranking,
+        so fewer than ``top_k`` grasps come back only when fewer than ``top_k`` samples were
+        finite. A model without an evaluator ranks by view certainty alone (``epsilon`` 0,
+        evaluator probabilities NaN). ``expand_joints`` is the transport's job
+        (:func:`service.hand.expand_15_to_20` on the returned joints).
+
+        Raises:
+            InvalidInput: A bad request field (named in ``field``).
+            PayloadTooLarge: More than ``max_points`` points.
+            GraspServiceError: The model produced no finite sample.
+        """
+        timer = _Timer()
+        valid = self._validate_generate(request)
+        cloud, feature = self._encode(valid.points, timer)
+        flows = sampling.sample_flows(
+            self.graphs,
+            feature,
+            sampling.NoiseSource(valid.seed),
+            valid.num_samples,
+            latent_dim=self.latent_dim,
+            flow_dim=self.param.flow_dim,
+            timings=timer.ms,
+        )
+        with timer.stage("decode"):
+            finite = flows.finite()
+            if not finite.all():
+                flows = flows.take(finite)
+            if len(flows) == 0:
+                raise GraspServiceError(f"{self.name}: the model produced no finite sample")
+            grasps = decoding.decode_grasps(flows.grasps.astype(np.float64), self.param)
+            if self.settings.clip_joints:
+                grasps = clip_joints(grasps)
+        probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, grasps))
+        with timer.stage("rank"):
+            epsilon = valid.epsilon if self.has_evaluator else 0.0
+            ranked = ranking.rank(
+                np.nan_to_num(probability, nan=0.0),
+                flows.grasp_log_prob,
+                epsilon=epsilon,
+                k=valid.top_k,
+            )
+            object_log_probs = (
+                flows.latent_log_prob if flows.latent_log_prob is not None else flows.grasp_log_prob
+            )
+            obj = uncertainty.object_uncertainty(object_log_probs, self.object_calibration)
+            order = ranked.order
+            best = grasps[order].transformed(cloud.T_request_centroid, frame_id=valid.request_frame)
+        collision = None
+        if valid.scene is not None:
+            with timer.stage("collision"):
+                scene = collision_scene(
+                    valid.scene, valid.points, cloud_radius=self.settings.cloud_radius
+                )
+                collision = check_collisions(best, scene)
+        with timer.stage("transform"):
+            target = np.eye(4) if valid.target is None else valid.target
+            out = best.transformed(target, frame_id=valid.response_frame)
+        scores = GraspScores(
+            evaluator_success_prob=probability[order],
+            grasp_log_likelihood=ranked.grasp_log_prob[order],
+            view_certainty=ranked.view_certainty[order],
+            score=ranked.score[order],
+        )
+        return GenerateResult(
+            model=self.name,
+            version=self.version,
+            epsilon=epsilon,
+            grasps=out,
+            scores=scores,
+            collision=collision,
+            object=obj,
+            timings_ms=timer.ms,
+        )
+
+    # ------------------------------------------------------------------ evaluate
+
+    def evaluate(self, request: EvaluateRequest) -> EvaluateResult:
+        """Score supplied grasps (evaluator, Grasp Flow density, collisions), in their order.
+
+        Raises:
+            InvalidInput: A bad request field (named in ``field``).
+            JointLimitError: A grasp's joints are outside the hand's limits.
+            PayloadTooLarge: More than ``max_points`` points.
+        """
+        timer = _Timer()
+        if not isinstance(request, EvaluateRequest):
+            raise InvalidInput("request: expected an EvaluateRequest", field="request")
+        if not isinstance(request.grasps, GraspBatch):
+            raise InvalidInput("grasps: expected a GraspBatch", field="grasps")
+        _count(len(request.grasps), "grasps", 1, self.settings.max_samples)
+        points = self._points(request.points)
+        check_joint_limits(request.grasps.joints_in_order(JOINT_NAMES_15), name="grasps.joints")
+        if request.scene is not None and not isinstance(request.scene, SceneSpec):
+            raise InvalidInput("scene: must be a SceneSpec or None", field="scene")
+        cloud, feature = self._encode(points, timer)
+        centred = request.grasps.transformed(
+            _translation(-cloud.centroid), frame_id=self.param.frame_id
+        )
+        encoded = decoding.encode_grasps(centred, self.param)
+        noise = sampling.NoiseSource(self.settings.evaluate_seed)
+        num, k = self.settings.evaluate_latents, len(centred)
+        if self.latent_dim is not None:
+            latent_noise = noise.prior(num, self.latent_dim)
+            prior = timer.run(
+                "prior_flow", lambda: sampling.sample_latents(self.graphs, feature, latent_noise)
+            )
+            with timer.stage("grasp_flow"):
+                context = np.tile(prior.latents, (k, 1))
+                rows = np.repeat(encoded, num, axis=0)
+                table = sampling.grasp_log_prob(self.graphs, context, rows).reshape(k, num)
+                log_pg = (
+                    table.max(axis=1)
+                    if self.settings.evaluate_reduction == "max"
+                    else _logmeanexp(table, axis=1)
+                )
+            object_log_probs = prior.log_prob
+        else:
+            with timer.stage("grasp_flow"):
+                log_pg = sampling.grasp_log_prob(self.graphs, feature, encoded)
+                _, object_log_probs = sampling.sample_grasps(
+                    self.graphs, feature, noise.grasp(num, self.param.flow_dim)
+                )
+        obj = uncertainty.object_uncertainty(object_log_probs, self.object_calibration)
+        probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, centred))
+        collision = None
+        if request.scene is not None:
+            scene_spec = request.scene
+            with timer.stage("collision"):
+                scene = collision_scene(scene_spec, points, cloud_radius=self.settings.cloud_radius)
+                collision = check_collisions(request.grasps, scene)
+        return EvaluateResult(
+            model=self.name,
+            version=self.version,
+            evaluator_success_prob=probability,
+            grasp_log_likelihood=log_pg,
+            collision=collision,
+            object=obj,
+            timings_ms=timer.ms,
+        )
+
+    # ------------------------------------------------------------------ warm-up
+
+    def warm_up(self, *, num_samples: int = 100) -> None:
+        """Run generate (with a plane-and-cloud scene) and evaluate once on a synthetic cloud
+        so that every graph, the KD-tree code and the hand's collision shapes are exercised
+        before the model reports ready.
+
+        Raises:
+            Whatever a request would raise: a model that fails here is not ready.
+        """
+        rng = np.random.default_rng(0)
+        directions = rng.standard_normal((2000, 3))
+        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+        points = (0.04 * directions + np.array([0.0, 0.0, 0.5])).astype(np.float32)
+        num = min(num_samples, self.settings.max_samples)
+        scene = SceneSpec(
+            support_plane_point=np.array([0.0, 0.045, 0.5]),
+            support_plane_normal=np.array([0.0, -1.0, 0.0]),
+        )
+        result = self.generate(
+            GenerateRequest(
+                points=points,
+                frame_id="warm_up",
+                num_samples=num,
+                top_k=min(5, num),
+                seed=0,
+                scene=scene,
+            )
+        )
+        self.evaluate(EvaluateRequest(points=points, grasps=result.grasps, scene=scene))

@@ -1,0 +1,1 @@
+"""Generated gRPC stubs (see service/protocol/grpc/converters.py for the command)."""

@@ -1,0 +1,1 @@
+"""One router per resource: grasps, models, validations, and the OIP ``/v2`` endpoints."""

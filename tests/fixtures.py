@@ -1,0 +1,164 @@
+"""Test-time model factories: tiny real models exported to a model store (guideline 14).
+
+:func:`tiny_model_store` builds FFHFlow-lvm (and optionally -cnf) plus an evaluator with the
+training code's configs shrunk to a few thousand parameters, initialises them on random
+tensors (by default one gradient-free forward pass, which is all the flows' data-dependent
+ActNorm layers need; optionally a few optimiser steps) and exports them with
+:func:`service.training.export.export_model` into ``root/ffhflow-lvm/1`` (and
+``root/ffhflow-cnf/1``). It needs torch and onnx (the train extra); the fixtures skip cleanly
+without them.
+
+:func:`shared_tiny_store` builds the store once per test session (both ``tests/runtime`` and
+``tests/pipeline`` use it); tests that modify a store copy it first.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+TINY_BPS = 64
+TINY_LATENT = 6
+LVM_NAME = "ffhflow-lvm"
+CNF_NAME = "ffhflow-cnf"
+_SHARED: dict[str, Path] = {}
+
+
+def _train(model: Any, loss_fn: Any, steps: int) -> Any:
+    """``steps`` Adam steps; with 0 steps one forward pass in train mode, without gradients,
+    which is all the flows' data-initialised ActNorm layers need (and much faster: no
+    optimiser import, no backward)."""
+    torch = pytest.importorskip("torch")
+    model.train()
+    if steps == 0:
+        with torch.no_grad():
+            loss_fn(0)
+        return model.eval()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    for step in range(steps):
+        optimizer.zero_grad()
+        loss_fn(step)["loss"].backward()
+        optimizer.step()
+    return model.eval()
+
+
+def _batch(n: int, m: int, seed: int) -> tuple[Any, Any, Any, Any]:
+    torch = pytest.importorskip("torch")
+
+    g = torch.Generator().manual_seed(seed)
+    bps = 0.02 + 0.1 * torch.rand(n, m, generator=g)
+    euler = (torch.rand(n, 3, generator=g) - 0.5) * torch.tensor([6.0, 3.0, 6.0])
+    translations = (torch.rand(n, 3, generator=g) - 0.5) * 0.2
+    joints = 0.1 + torch.rand(n, 15, generator=g) * 0.5
+    return bps, euler, translations, joints
+
+
+def tiny_model_store(
+    root: str | Path,
+    *,
+    kinds: Sequence[str] = ("lvm",),
+    steps: int = 0,
+    epsilon: float | None = None,
+    calibration: dict[str, Any] | None = None,
+    verify: bool = False,
+) -> Path:
+    """Export tiny models into ``root/<name>/1`` and return ``root``.
+
+    Arguments:
+        root: The model store folder (created).
+        kinds: ``"lvm"`` and/or ``"cnf"``; each is exported with the same tiny evaluator.
+        steps: Optimiser steps on random tensors; 0 = one gradient-free forward pass, which
+            initialises the ActNorm layers (the weights stay random: timing and plumbing
+            tests need no training).
+        epsilon: Ranking weight written to the manifests (None = the exporter's placeholder).
+        calibration: Uncertainty block (None = the exporter's placeholder).
+        verify: Run the exporter's onnxruntime parity check (slower; tests/training does it).
+    """
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from service.geometry.bps import make_basis
+    from service.training import config as cfg
+    from service.training import export as ex
+    from service.training import models as mdl
+    from service.training import representation as rep
+
+    root = Path(root)
+    torch.manual_seed(0)
+    flow = cfg.FlowConfig(num_blocks=2, width=16, num_residual_blocks=1)
+    extractor = cfg.ExtractorConfig(bps_size=TINY_BPS, hidden=32, inner=16, feature_dim=8)
+    basis = make_basis(TINY_BPS, seed=5)
+    meta = {"data_id": "random-tensors", "data_commit": "none", "code_commit": "test"}
+    bps, euler, t, joints = _batch(64, TINY_BPS, 0)
+
+    evaluator = mdl.Evaluator(
+        cfg.EvaluatorConfig(size="tiny", bps_size=TINY_BPS, hidden=32, inner=16)
+    )
+    pose = mdl.grasp_features(rep.euler_sxyz_to_matrix(euler), t)
+    labels = (torch.arange(64) % 2).float()
+    if steps:
+        _train(evaluator, lambda s: evaluator.losses(bps, pose, labels), steps)
+    evaluator_ckpt = mdl.Checkpoint(evaluator, basis, steps, meta)
+
+    for kind in kinds:
+        model: Any
+        if kind == "lvm":
+            model = mdl.FFHFlowLVM(
+                cfg.LVMConfig(
+                    size="tiny",
+                    extractor=extractor,
+                    latent_dim=TINY_LATENT,
+                    prior_flow=flow,
+                    grasp_flow=flow,
+                    posterior=cfg.PosteriorConfig(hidden=32, inner=16, out=8),
+                )
+            )
+            name = LVM_NAME
+        elif kind == "cnf":
+            model = mdl.FFHFlowCNF(cfg.CNFConfig(size="tiny", extractor=extractor, flow=flow))
+            name = CNF_NAME
+        else:
+            raise ValueError(f"kinds: unknown kind {kind!r}")
+        vector = rep.vector_from_pose(euler, t, joints, model.param)
+        _train(model, lambda s, m=model, v=vector: m.losses(bps, v, step=s), steps)
+        ex.export_model(
+            mdl.Checkpoint(model, basis, steps, meta),
+            root / name / "1",
+            evaluator_checkpoint=evaluator_ckpt,
+            epsilon=epsilon,
+            calibration=calibration,
+            overwrite=True,
+            verify=verify,
+        )
+    return root
+
+
+def shared_tiny_store(factory: pytest.TempPathFactory) -> Path:
+    """The session's tiny store (lvm and cnf), built on first use; treat it as read-only."""
+    if "root" not in _SHARED:
+        _SHARED["root"] = tiny_model_store(factory.mktemp("tiny_model_store"), kinds=("lvm", "cnf"))
+    return _SHARED["root"]
+
+
+def copy_store(source: Path, destination: Path) -> Path:
+    """A writable copy of a model store (for tests that corrupt or edit files)."""
+    shutil.copytree(source, destination)
+    return destination
+
+
+def sphere_cloud(
+    num_points: int = 3000,
+    *,
+    radius: float = 0.04,
+    centre: Sequence[float] = (0.05, -0.02, 0.6),
+    seed: int = 0,
+) -> np.ndarray:
+    """(N, 3) float32 points on a sphere in a camera frame (a simple synthetic object)."""
+    rng = np.random.default_rng(seed)
+    directions = rng.standard_normal((num_points, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    return (radius * directions + np.asarray(centre)).astype(np.float32)

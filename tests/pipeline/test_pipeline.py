@@ -1,0 +1,441 @@
+"""GraspPipeline end to end on the tiny exported models and a rendered YCB partial view.
+
+The tiny models are untrained, so these tests check plumbing, not grasp quality: shapes,
+frames (a known transform moves poses exactly), seeded determinism, the ranking contract,
+collision flags and request validation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from service.errors import (
+    InvalidInput,
+    InvalidPointCloud,
+    JointLimitError,
+    PayloadTooLarge,
+)
+from service.geometry.grasps import GraspBatch
+from service.geometry.rotations import rpy_to_matrix
+from service.pipeline import decoding
+from service.pipeline.encoding import encode_cloud
+from service.pipeline.pipeline import GraspPipeline, PipelineSettings
+from service.pipeline.uncertainty import ObjectUncertaintyEstimate
+from service.types import (
+    EvaluateRequest,
+    GenerateRequest,
+    ObstacleBoxSpec,
+    SceneSpec,
+)
+from tests.fixtures import sphere_cloud
+
+STAGES = {"bps", "encoder", "prior_flow", "grasp_flow", "decode", "evaluate", "rank", "transform"}
+
+
+@pytest.fixture(scope="module")
+def view(ycb_dir):
+    """A rendered partial view of the YCB mustard bottle on a table, in the camera frame."""
+    from service.geometry.camera import camera_poses_around
+    from service.geometry.render import load_object_mesh, place_on_table, render_partial_view
+
+    mesh = load_object_mesh(ycb_dir / "YcbMustardBottle" / "model.urdf")
+    placed, T_world_object = place_on_table(mesh, yaw=0.4, xy=(0.05, 0.0))
+    T_world_camera = camera_poses_around(placed.bounds.mean(axis=0), 1, seed=3)[0]
+    rendered = render_partial_view(mesh, T_world_camera, T_world_object=T_world_object, seed=3)
+    assert len(rendered.points_camera) > 500
+    T_camera_world = np.linalg.inv(T_world_camera)
+    table_normal_camera = T_camera_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    table_point_camera = T_camera_world[:3, 3]  # the world origin lies on the table
+    return {
+        "points": rendered.points_camera.astype(np.float32),
+        "T_world_camera": T_world_camera,
+        "table": (table_point_camera, table_normal_camera),
+    }
+
+
+def request(view, **changes):
+    base = GenerateRequest(
+        points=view["points"], frame_id="camera", num_samples=60, top_k=12, seed=11
+    )
+    return dataclasses.replace(base, **changes)
+
+
+def test_generate_shapes_scores_and_timings(lvm_pipeline, view):
+    result = lvm_pipeline.generate(request(view))
+    assert (result.model, result.version) == ("ffhflow-lvm", "1")
+    grasps = result.grasps
+    assert isinstance(grasps, GraspBatch) and len(grasps) == 12
+    assert grasps.frame_id == "camera"
+    assert grasps.rotations.shape == (12, 3, 3) and grasps.joints.shape == (12, 15)
+    assert grasps.joint_names == lvm_pipeline.param.joint_names
+    scores = result.scores
+    for values in (
+        scores.evaluator_success_prob,
+        scores.grasp_log_likelihood,
+        scores.view_certainty,
+        scores.score,
+    ):
+        assert values.shape == (12,) and values.dtype == np.float64 and np.all(np.isfinite(values))
+    assert np.all((scores.evaluator_success_prob >= 0) & (scores.evaluator_success_prob <= 1))
+    assert np.all((scores.view_certainty >= 0) & (scores.view_certainty <= 1))
+    assert np.all(np.diff(scores.score) <= 0), "best first"
+    np.testing.assert_allclose(
+        scores.score,
+        result.epsilon * scores.evaluator_success_prob
+        + (1 - result.epsilon) * scores.view_certainty,
+    )
+    assert result.epsilon == lvm_pipeline.default_epsilon
+    assert result.collision is None
+    assert STAGES <= set(result.timings_ms) and "collision" not in result.timings_ms
+    assert all(v >= 0 for v in result.timings_ms.values())
+    assert isinstance(result.object, ObjectUncertaintyEstimate)
+    assert math.isfinite(result.object.prior_log_likelihood)
+
+
+def test_grasps_are_returned_around_the_object(lvm_pipeline, view):
+    result = lvm_pipeline.generate(request(view, top_k=60))
+    centroid = view["points"].astype(np.float64).mean(axis=0)
+    offsets = result.grasps.translations - centroid
+    # decoded translations lie in the parameterisation's range, relative to the centroid
+    param = lvm_pipeline.param
+    assert np.all(offsets >= param.translation_min - 1e-6)
+    assert np.all(offsets <= param.translation_max + 1e-6)
+
+
+def test_joints_are_clipped_to_the_hand_limits(lvm_pipeline, view):
+    from service.hand.joints import check_joint_limits
+
+    result = lvm_pipeline.generate(request(view, top_k=60))
+    check_joint_limits(result.grasps.joints_in_order(lvm_pipeline.param.joint_names))
+
+
+def test_seeded_requests_are_deterministic(lvm_pipeline, view):
+    a = lvm_pipeline.generate(request(view))
+    b = lvm_pipeline.generate(request(view))
+    c = lvm_pipeline.generate(request(view, seed=12))
+    np.testing.assert_array_equal(a.grasps.as_matrices(), b.grasps.as_matrices())
+    np.testing.assert_array_equal(a.grasps.joints, b.grasps.joints)
+    np.testing.assert_array_equal(a.scores.score, b.scores.score)
+    assert a.object.prior_log_likelihood == b.object.prior_log_likelihood
+    assert not np.array_equal(a.grasps.translations, c.grasps.translations)
+    unseeded = [lvm_pipeline.generate(request(view, seed=None)) for _ in range(2)]
+    assert not np.array_equal(unseeded[0].grasps.translations, unseeded[1].grasps.translations)
+
+
+def test_target_from_sensor_moves_poses_exactly(lvm_pipeline, view):
+    T_target_sensor = np.eye(4)
+    T_target_sensor[:3, :3] = rpy_to_matrix(0.3, -1.1, 2.0)
+    T_target_sensor[:3, 3] = [0.4, -0.2, 0.9]
+    in_sensor = lvm_pipeline.generate(request(view))
+    in_target = lvm_pipeline.generate(
+        request(view, target_from_sensor=T_target_sensor, target_frame_id="world")
+    )
+    assert in_target.grasps.frame_id == "world"
+    expected = np.einsum("ij,njk->nik", T_target_sensor, in_sensor.grasps.as_matrices())
+    np.testing.assert_allclose(in_target.grasps.as_matrices(), expected, atol=1e-12)
+    np.testing.assert_array_equal(in_target.grasps.joints, in_sensor.grasps.joints)
+    np.testing.assert_array_equal(in_target.scores.score, in_sensor.scores.score)
+
+
+def test_request_frame_is_the_centroid_frame_plus_the_centroid(lvm_pipeline, view):
+    """Re-encoding the returned grasps in the centroid frame gives the flow's own samples
+    back: the decode -> request-frame path adds exactly the centroid."""
+    result = lvm_pipeline.generate(request(view, top_k=5))
+    centroid = encode_cloud(view["points"], lvm_pipeline.encoder).centroid
+    shift = np.eye(4)
+    shift[:3, 3] = -centroid
+    centred = result.grasps.transformed(shift, frame_id=lvm_pipeline.param.frame_id)
+    # the evaluator sees the centroid-frame pose; scoring the returned grasps reproduces it
+    pose = decoding.evaluator_pose(centred)
+    bps = encode_cloud(view["points"], lvm_pipeline.encoder).bps
+    probability = lvm_pipeline.graphs.run("evaluator", {"bps": bps, "pose": pose})["probability"]
+    np.testing.assert_allclose(probability, result.scores.evaluator_success_prob, atol=1e-6)
+
+
+def test_translating_the_cloud_translates_the_grasps(lvm_pipeline):
+    points = sphere_cloud(4000, centre=(0.0, 0.0, 0.5)).astype(np.float64)
+    offset = np.array([0.125, -0.25, 0.5])  # exactly representable
+    base = lvm_pipeline.generate(
+        GenerateRequest(points=points, frame_id="camera", num_samples=30, top_k=30, seed=5)
+    )
+    moved = lvm_pipeline.generate(
+        GenerateRequest(points=points + offset, frame_id="camera", num_samples=30, top_k=30, seed=5)
+    )
+    np.testing.assert_allclose(
+        moved.grasps.translations, base.grasps.translations + offset, atol=1e-5
+    )
+    np.testing.assert_allclose(moved.grasps.rotations, base.grasps.rotations, atol=1e-5)
+
+
+def test_ranking_follows_epsilon(lvm_pipeline, view):
+    only_evaluator = lvm_pipeline.generate(request(view, epsilon=1.0, top_k=60))
+    assert only_evaluator.epsilon == 1.0
+    assert np.all(np.diff(only_evaluator.scores.evaluator_success_prob) <= 0)
+    only_view = lvm_pipeline.generate(request(view, epsilon=0.0, top_k=60))
+    assert np.all(np.diff(only_view.scores.grasp_log_likelihood) <= 0)
+    assert only_view.scores.view_certainty[0] == 1.0
+    assert only_view.scores.view_certainty[-1] == 0.0
+    # the same 60 samples either way, only in another order
+    np.testing.assert_allclose(
+        np.sort(only_view.scores.grasp_log_likelihood),
+        np.sort(only_evaluator.scores.grasp_log_likelihood),
+    )
+
+
+@pytest.mark.parametrize("top_k", [1, 7, 60])
+def test_top_k_is_a_prefix_of_the_full_ranking(lvm_pipeline, view, top_k):
+    full = lvm_pipeline.generate(request(view, top_k=60))
+    part = lvm_pipeline.generate(request(view, top_k=top_k))
+    assert len(part.grasps) == top_k
+    np.testing.assert_array_equal(part.scores.score, full.scores.score[:top_k])
+    np.testing.assert_array_equal(part.grasps.translations, full.grasps.translations[:top_k])
+
+
+def test_single_sample(lvm_pipeline, view):
+    result = lvm_pipeline.generate(request(view, num_samples=1, top_k=1))
+    assert len(result.grasps) == 1 and result.scores.view_certainty.tolist() == [0.5]
+
+
+def test_collision_flags_with_a_scene(lvm_pipeline, view):
+    point, normal = view["table"]
+    scene = SceneSpec(
+        support_plane_point=point,
+        support_plane_normal=normal,
+        boxes=(ObstacleBoxSpec("wall", np.array([0.05, 0.05, 0.05]), np.eye(4)),),
+        use_cloud=True,
+    )
+    result = lvm_pipeline.generate(request(view, scene=scene, top_k=20))
+    flags = result.collision
+    assert flags is not None and flags.in_collision.shape == (20,)
+    assert flags.in_collision.dtype == np.bool_ and len(flags.contacts) == 20
+    for hit, contacts in zip(flags.in_collision, flags.contacts, strict=True):
+        assert hit == bool(contacts)
+        for link, part in contacts:
+            assert isinstance(link, str) and part in {"plane", "cloud", "wall"}
+    assert "collision" in result.timings_ms
+    # collision flags do not depend on the response frame
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    moved = lvm_pipeline.generate(
+        request(view, scene=scene, top_k=20, target_from_sensor=T, target_frame_id="world")
+    )
+    assert moved.collision is not None
+    np.testing.assert_array_equal(moved.collision.in_collision, flags.in_collision)
+
+
+def test_an_enclosing_box_collides_with_everything(lvm_pipeline, view):
+    centroid = view["points"].astype(np.float64).mean(axis=0)
+    pose = np.eye(4)
+    pose[:3, 3] = centroid
+    scene = SceneSpec(
+        boxes=(ObstacleBoxSpec("crate", np.array([1.0, 1.0, 1.0]), pose),), use_cloud=False
+    )
+    result = lvm_pipeline.generate(request(view, scene=scene, top_k=10))
+    assert result.collision is not None and result.collision.in_collision.all()
+    assert all({part for _, part in c} == {"crate"} for c in result.collision.contacts)
+
+
+def test_a_plane_below_everything_collides_with_nothing(lvm_pipeline, view):
+    scene = SceneSpec(
+        support_plane_point=np.array([0.0, 0.0, -5.0]),
+        support_plane_normal=np.array([0.0, 0.0, 1.0]),
+        use_cloud=False,
+    )
+    result = lvm_pipeline.generate(request(view, scene=scene, top_k=10))
+    assert result.collision is not None and not result.collision.in_collision.any()
+
+
+def test_cnf_variant(cnf_pipeline, view):
+    result = cnf_pipeline.generate(request(view))
+    assert len(result.grasps) == 12 and result.grasps.frame_id == "camera"
+    assert "prior_flow" not in result.timings_ms and "grasp_flow" in result.timings_ms
+    assert math.isfinite(result.object.prior_log_likelihood)
+    evaluated = cnf_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps=result.grasps))
+    # log p(g | x) of the returned (re-encoded: canonical angles, clipped joints, zero pad)
+    # grasps, so not bit-equal to the raw samples' density
+    assert evaluated.grasp_log_likelihood.shape == (12,)
+    assert np.all(np.isfinite(evaluated.grasp_log_likelihood))
+    assert {"bps", "encoder", "grasp_flow", "evaluate"} <= set(evaluated.timings_ms)
+    np.testing.assert_allclose(
+        evaluated.evaluator_success_prob, result.scores.evaluator_success_prob, atol=1e-6
+    )
+
+
+# ---------------------------------------------------------------------- evaluate
+
+
+def test_evaluate_scores_supplied_grasps(lvm_pipeline, view):
+    generated = lvm_pipeline.generate(request(view, top_k=8))
+    point, normal = view["table"]
+    scene = SceneSpec(support_plane_point=point, support_plane_normal=normal)
+    result = lvm_pipeline.evaluate(
+        EvaluateRequest(points=view["points"], grasps=generated.grasps, scene=scene)
+    )
+    assert (result.model, result.version) == ("ffhflow-lvm", "1")
+    np.testing.assert_allclose(
+        result.evaluator_success_prob, generated.scores.evaluator_success_prob, atol=1e-6
+    )
+    assert result.grasp_log_likelihood.shape == (8,)
+    assert np.all(np.isfinite(result.grasp_log_likelihood))
+    assert result.collision is not None and result.collision.in_collision.shape == (8,)
+    assert {"bps", "encoder", "prior_flow", "grasp_flow", "evaluate", "collision"} <= set(
+        result.timings_ms
+    )
+    again = lvm_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps=generated.grasps))
+    np.testing.assert_array_equal(again.grasp_log_likelihood, result.grasp_log_likelihood)
+    assert again.collision is None
+
+
+def test_evaluate_max_over_latents_bounds_the_marginal(lvm_pipeline, view):
+    grasps = lvm_pipeline.generate(request(view, top_k=8)).grasps
+    marginal = GraspPipeline(
+        lvm_pipeline.manifest,
+        lvm_pipeline.graphs,
+        basis=lvm_pipeline.encoder.basis,
+        settings=PipelineSettings(evaluate_reduction="logmeanexp"),
+    )
+    best = lvm_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps=grasps))
+    mean = marginal.evaluate(EvaluateRequest(points=view["points"], grasps=grasps))
+    assert np.all(mean.grasp_log_likelihood <= best.grasp_log_likelihood + 1e-9)
+
+
+def test_evaluate_rejects_joints_outside_the_limits(lvm_pipeline, view):
+    grasps = lvm_pipeline.generate(request(view, top_k=2)).grasps
+    bad = GraspBatch(
+        grasps.rotations, grasps.translations, grasps.joints + 10.0, "camera", grasps.joint_names
+    )
+    with pytest.raises(JointLimitError) as info:
+        lvm_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps=bad))
+    assert info.value.field == "grasps.joints"
+
+
+# ---------------------------------------------------------------------- uncertainty
+
+
+def calibrated(pipeline, values, threshold=5.0):
+    block = pipeline.manifest.uncertainty.model_copy(
+        update={
+            "placeholder": False,
+            "percentiles": (1.0, 50.0, 99.0),
+            "object_log_prob": tuple(values),
+            "ood_threshold_percentile": threshold,
+        }
+    )
+    manifest = pipeline.manifest.model_copy(update={"uncertainty": block})
+    return GraspPipeline(manifest, pipeline.graphs, basis=pipeline.encoder.basis)
+
+
+def test_uncalibrated_object_uncertainty_is_flagged(lvm_pipeline, view):
+    result = lvm_pipeline.generate(request(view))
+    assert isinstance(result.object, ObjectUncertaintyEstimate)
+    assert not result.object.calibrated
+    assert math.isnan(result.object.ood_percentile) and not result.object.out_of_distribution
+
+
+def test_calibrated_object_uncertainty(lvm_pipeline, view):
+    value = lvm_pipeline.generate(request(view)).object.prior_log_likelihood
+    familiar = calibrated(lvm_pipeline, [value - 20, value - 10, value + 10]).generate(
+        request(view)
+    )
+    assert familiar.object.calibrated and familiar.object.prior_log_likelihood == value
+    assert 50.0 < familiar.object.ood_percentile < 99.0
+    assert not familiar.object.out_of_distribution
+    strange = calibrated(lvm_pipeline, [value + 1, value + 2, value + 3]).generate(request(view))
+    assert strange.object.ood_percentile == 0.0 and strange.object.out_of_distribution
+
+
+# ---------------------------------------------------------------------- validation
+
+
+@pytest.mark.parametrize(
+    ("changes", "error", "field"),
+    [
+        ({"points": np.full((100, 3), np.nan, dtype=np.float32)}, InvalidPointCloud, "points"),
+        ({"points": np.zeros((100, 2), dtype=np.float32)}, InvalidPointCloud, "points"),
+        ({"points": np.zeros((3, 3), dtype=np.float32)}, InvalidPointCloud, "points"),
+        ({"points": np.zeros((100_001, 3), dtype=np.float32)}, PayloadTooLarge, "points"),
+        ({"frame_id": ""}, InvalidInput, "frame_id"),
+        ({"num_samples": 0}, InvalidInput, "num_samples"),
+        ({"num_samples": 301}, InvalidInput, "num_samples"),
+        ({"num_samples": 10.0}, InvalidInput, "num_samples"),
+        ({"top_k": 0}, InvalidInput, "top_k"),
+        ({"top_k": 61}, InvalidInput, "top_k"),
+        ({"epsilon": 1.5}, InvalidInput, "epsilon"),
+        ({"epsilon": float("nan")}, InvalidInput, "epsilon"),
+        ({"seed": -1}, InvalidInput, "seed"),
+        (
+            {"target_from_sensor": 2 * np.eye(4), "target_frame_id": "w"},
+            InvalidInput,
+            "target_from_sensor",
+        ),
+        ({"target_from_sensor": np.eye(4)}, InvalidInput, "target_frame_id"),
+        ({"target_frame_id": "world"}, InvalidInput, "target_frame_id"),
+        (
+            {"scene": SceneSpec(support_plane_point=np.zeros(3))},
+            InvalidInput,
+            "scene.support_plane_normal",
+        ),
+        (
+            {"scene": SceneSpec(support_plane_point=np.zeros(3), support_plane_normal=np.zeros(3))},
+            InvalidInput,
+            "scene.support_plane_normal",
+        ),
+        (
+            {
+                "scene": SceneSpec(
+                    boxes=(ObstacleBoxSpec("b", np.array([1.0, -1.0, 1.0]), np.eye(4)),)
+                )
+            },
+            InvalidInput,
+            "scene.boxes[0]",
+        ),
+        ({"scene": "table"}, InvalidInput, "scene"),
+    ],
+)
+def test_bad_requests_name_the_field(lvm_pipeline, view, changes, error, field):
+    with pytest.raises(error) as info:
+        lvm_pipeline.generate(request(view, **changes))
+    assert info.value.field == field
+    assert field.split(".")[0] in info.value.message
+
+
+def test_uncentrable_cloud_is_rejected(lvm_pipeline):
+    # all points on a 10 m line: no basis point within 0.1 m of the centred cloud
+    points = np.zeros((200, 3), dtype=np.float32)
+    points[:100, 0], points[100:, 0] = -5.0, 5.0
+    with pytest.raises(InvalidPointCloud) as info:
+        lvm_pipeline.generate(
+            GenerateRequest(points=points, frame_id="camera", num_samples=5, top_k=1)
+        )
+    assert info.value.field == "points"
+
+
+def test_bad_evaluate_requests(lvm_pipeline, view):
+    grasps = lvm_pipeline.generate(request(view, top_k=2)).grasps
+    with pytest.raises(InvalidInput) as info:
+        lvm_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps="grasps"))
+    assert info.value.field == "grasps"
+    with pytest.raises(InvalidPointCloud) as info:
+        lvm_pipeline.evaluate(EvaluateRequest(points=np.zeros((2, 3)), grasps=grasps))
+    assert info.value.field == "points"
+    with pytest.raises(InvalidInput) as info:
+        lvm_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps=grasps[[]]))
+    assert info.value.field == "grasps"
+
+
+def test_concurrent_requests_match_sequential_ones(lvm_pipeline, view):
+    """The data plane runs pipelines from a thread pool: results must not interfere."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    seeds = [1, 2, 3, 4, 1, 2]
+    sequential = [lvm_pipeline.generate(request(view, seed=s)).scores.score for s in seeds]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        parallel = list(
+            pool.map(lambda s: lvm_pipeline.generate(request(view, seed=s)).scores.score, seeds)
+        )
+    for a, b in zip(sequential, parallel, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -1,0 +1,1 @@
+"""Protocol-layer tests: REST and gRPC against real servers."""

@@ -1,0 +1,126 @@
+"""ModelManifest: the exported manifest validates; every violation names its key."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import pytest
+
+from service.errors import InvalidInput
+from service.runtime.manifest import (
+    MANIFEST_FILE,
+    SCHEMA_VERSION,
+    ModelManifest,
+    load_manifest,
+    parse_manifest,
+)
+from tests.fixtures import CNF_NAME, LVM_NAME, TINY_BPS, TINY_LATENT
+
+
+@pytest.fixture(scope="module")
+def raw(tiny_store):
+    return json.loads((tiny_store / LVM_NAME / "1" / MANIFEST_FILE).read_text())
+
+
+def edited(raw, **changes):
+    data = copy.deepcopy(raw)
+    for dotted, value in changes.items():
+        keys = dotted.split("__")
+        target = data
+        for key in keys[:-1]:
+            target = target[int(key)] if isinstance(target, list) else target[key]
+        last = int(keys[-1]) if isinstance(target, list) else keys[-1]
+        if value is DELETE:
+            del target[last]
+        else:
+            target[last] = value
+    return data
+
+
+DELETE = object()
+
+
+def test_exported_lvm_manifest_validates(tiny_store):
+    manifest = load_manifest(tiny_store / LVM_NAME / "1")
+    assert isinstance(manifest, ModelManifest)
+    assert manifest.schema_version == SCHEMA_VERSION
+    assert manifest.kind == "lvm"
+    assert manifest.has_evaluator
+    assert manifest.bps.num_points == TINY_BPS
+    assert manifest.graphs["prior_sample"].width("latent") == TINY_LATENT
+    param = manifest.parameterisation()
+    assert param.positional_encoding and param.flow_dim == 136
+    assert manifest.graphs["grasp_sample"].width("grasp") == param.flow_dim
+    assert len(manifest.joint_names) == 15
+    assert manifest.uncertainty.placeholder and not manifest.uncertainty.object_calibrated
+    assert 0.0 <= manifest.ranking.epsilon <= 1.0
+    assert set(manifest.files) >= {g.file for g in manifest.graphs.values()} | {manifest.bps.file}
+
+
+def test_exported_cnf_manifest_validates(tiny_store):
+    manifest = load_manifest(tiny_store / CNF_NAME / "1")
+    assert manifest.kind == "cnf"
+    assert "prior_sample" not in manifest.graphs
+    assert manifest.parameterisation().flow_dim == 22
+
+
+def test_unknown_extra_keys_are_kept(raw):
+    manifest = parse_manifest(edited(raw, future_block={"a": 1}))
+    assert manifest.model_extra is not None
+    assert manifest.model_extra["future_block"] == {"a": 1}
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        ({"schema_version": 2}, "schema_version"),
+        ({"graphs__encoder": DELETE}, "graphs"),
+        ({"graphs__encoder__file": "../encoder.onnx"}, "file"),
+        ({"files__encoder.onnx": "xyz"}, "sha256"),
+        ({"files__encoder.onnx": DELETE}, "encoder.onnx"),
+        ({"bps__sha256": "0" * 64}, "bps"),
+        ({"ranking__epsilon": 1.5}, "ranking.epsilon"),
+        ({"model__type": "gan"}, "model.type"),
+        ({"grasp_parameterisation": None}, "grasp_parameterisation"),
+        ({"grasp_parameterisation__num_frequencies": 4}, "flow_dim"),
+        ({"uncertainty__object_log_prob": [1.0, 2.0]}, "object_log_prob"),
+        ({"uncertainty__percentiles": [5, 1]}, "percentiles"),
+        ({"graphs__encoder__inputs__0__shape": ["rows", TINY_BPS]}, "dimension name"),
+        ({"graphs__encoder__inputs__0__dtype": "float64"}, "dtype"),
+        ({"hand": DELETE}, "hand"),
+        ({"graphs__prior_sample__inputs__0__shape": ["context_batch", 9]}, "encoder.feature"),
+    ],
+)
+def test_violations_name_the_key(raw, change, fragment):
+    with pytest.raises(InvalidInput) as info:
+        parse_manifest(edited(raw, **change))
+    assert info.value.field == MANIFEST_FILE
+    assert info.value.message.startswith(f"{MANIFEST_FILE}:")
+    assert fragment in info.value.message
+
+
+def test_calibration_block(raw):
+    block = {
+        "placeholder": False,
+        "percentiles": [1, 50, 99],
+        "object_log_prob": [-30.0, -10.0, 0.0],
+        "view_log_prob": None,
+        "ood_threshold_percentile": 10,
+    }
+    manifest = parse_manifest(edited(raw, uncertainty=block))
+    assert manifest.uncertainty.object_calibrated
+    assert manifest.uncertainty.ood_threshold_percentile == 10.0
+
+
+def test_not_a_mapping():
+    with pytest.raises(InvalidInput, match="JSON object"):
+        parse_manifest([1, 2])
+
+
+def test_missing_and_unreadable_manifest(tmp_path):
+    with pytest.raises(InvalidInput, match=f"{MANIFEST_FILE}: missing"):
+        load_manifest(tmp_path)
+    (tmp_path / MANIFEST_FILE).write_text("{not json")
+    with pytest.raises(InvalidInput, match=f"{MANIFEST_FILE}: unreadable"):
+        load_manifest(tmp_path)

@@ -21,6 +21,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim-worker": ("service.sim.worker_cli", "run the PyBullet sim worker on the job queue"),
     "sim-jobs": ("service.sim.jobs_cli", "submit / inspect validation jobs"),
     "objects": ("service.data.objects_cli", "generate and list the procedural object sets"),
+    "datagen": (
+        "service.data.datagen_cli",
+        "generate the training dataset: views + simulated heuristic grasps",
+    ),
 }
 
 

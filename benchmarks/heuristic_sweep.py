@@ -42,11 +42,17 @@ SETTINGS: dict[str, HeuristicSettings] = {
         min_distance_m=0.045,
         max_distance_m=0.115,
     ),
-    "palm faces surface, grasp point 1.5-3.5 cm": HeuristicSettings(centre_on_cloud=False),
-    "default (+ centred on cloud)": HeuristicSettings(),
+    "palm faces surface, grasp point 1.5-3.5 cm": HeuristicSettings(
+        centre_on_cloud=False, min_distance_m=0.015, max_distance_m=0.035
+    ),
+    "+ centred on cloud": HeuristicSettings(min_distance_m=0.015, max_distance_m=0.035),
 }
-REJECTING = "default + collision rejection"
-"""The default with ``reject_collisions`` and the table plane (built per object)."""
+REJECTING: dict[str, dict[str, float]] = {
+    "+ collision rejection": {"min_distance_m": 0.015, "max_distance_m": 0.035},
+    "default: + grasp point 0.5-2.5 cm": {},
+}
+"""Settings with ``reject_collisions`` and the table plane (built per object): keyword
+arguments of :class:`HeuristicSettings` on top of its defaults."""
 
 
 def partial_view(folder: Path, num_points: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -85,9 +91,10 @@ def run_object(family: str, folder: Path, grasps: int, seed: int) -> list[Row]:
         offset = float(-(up @ (pose[:3, :3].T @ pose[:3, 3])))
         scene = CollisionScene(cloud=points, plane=SupportPlane(up, offset))
         runs = dict(SETTINGS)
-        runs[REJECTING] = HeuristicSettings(
-            reject_collisions=True, support_plane=(*up.tolist(), offset)
-        )
+        for name, overrides in REJECTING.items():
+            runs[name] = HeuristicSettings(
+                **overrides, reject_collisions=True, support_plane=(*up.tolist(), offset)
+            )
         for name, settings in runs.items():
             batch = sample_heuristic_grasps(points, normals, grasps, seed=seed, settings=settings)
             labels = [r.label for r in world.run(batch)]
@@ -123,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with ProcessPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(run_object, f, p, args.grasps, args.seed) for f, p in chosen]
         rows = [row for job in jobs for row in job.result()]
-    names = [*SETTINGS, REJECTING]
+    names = [*SETTINGS, *REJECTING]
     families = list(dict.fromkeys(family for _, family, _, _ in rows))
     print(
         f"{len(chosen)} objects, {args.grasps} grasps per object and setting, seed {args.seed}, "

@@ -12,7 +12,7 @@ For a point cloud with outward surface normals, each grasp is built from one clo
   palm frame (``R = R0 Rz(roll) Ry(pitch) Rx(yaw)``) and **about the grasp point** below;
 - **position**: the *grasp point* ``g = (grasp_offset_m, 0)`` of the palm plane (6.5 cm
   along the fingers, under the proximal phalanges, see :data:`GRASP_OFFSET_M`) is put at
-  ``p + d n``, ``d ~ U[1.5, 3.5] cm`` (the gap between palm plane and surface), plus uniform
+  ``p + d n``, ``d ~ U[0.5, 2.5] cm`` (the gap between palm plane and surface), plus uniform
   noise of ±1 cm on each axis. With ``centre_on_cloud`` (default) the hand is then slid along
   its finger axis (palm +x) so that the cloud's centroid lies 6 cm along it: the fingers hook
   the far side of the object and press it against the thumb base;
@@ -44,8 +44,9 @@ on 2 objects of each train family and the 8 YCB objects, 40 grasps each; the tab
    most ~5 cm below the palm plane: 0 % success, 32 % failures (no contact or slip), 68 %
    collisions. The power grasp of a 6 cm cube (``tests/sim/test_trial.py``) and a grid on a
    7 cm train box succeed only with a 2-3 cm gap between palm plane and surface and the object
-   top 6-7 cm along the fingers; hence ``d ~ U[1.5, 3.5] cm``, measured at the grasp point
-   :data:`GRASP_OFFSET_M`, not at the palm origin (0.9 % success, 89 % collisions).
+   top 6-7 cm along the fingers; hence ``d ~ U[1.5, 3.5] cm`` (moved closer in 6.), measured
+   at the grasp point :data:`GRASP_OFFSET_M`, not at the palm origin (0.9 % success, 89 %
+   collisions).
 3. **Noise pivot.** Roll and tilts rotate the hand about the grasp point rather than the
    ``palm_link`` origin, 6.5 cm away from it (a ±0.7 rad roll about the origin would move the
    grasp point by up to 4.5 cm).
@@ -56,12 +57,19 @@ on 2 objects of each train family and the 8 YCB objects, 40 grasps each; the tab
    difference is within the noise (0.5 % vs 0.9 %). Weak evidence; kept as the default.
 5. **Collision rejection** (``reject_collisions``, off by default to keep exactly
    ``num_grasps`` grasps): the cheap checker agrees with the simulator's placement check on
-   98 % of the grasps (it is slightly conservative: 3 mm inflated points); with it 4.9 % of the
-   returned grasps succeed on the train families and 2.5 % on YCB (5 % / 2.5 % collisions).
+   98 % of the grasps (it is slightly conservative: 3 mm inflated points); with it (and the
+   1.5-3.5 cm standoff, the old pre-shapes and trial) 4.9 % of the returned grasps succeeded
+   on the train families and 2.5 % on YCB (5 % / 2.5 % collisions).
 
-Not reached: the 15 % success target. Even placed by hand, the palm-down grasp of a box
-succeeds in a region about 2 cm wide and 5 mm high; with the recipe's ±1 cm / ±0.7 rad noise
-and random surface points few grasps land in it.
+6. **Closer standoff** (``d ~ U[0.5, 2.5] cm`` instead of 1.5-3.5 cm), measured after the
+   thumb pre-shape and trial changes (thumb abducted to its limit, a 0.1 s squeeze before the
+   lift, torsional friction of the finger pads): with rejection on, success rose from 9.0 %
+   to 12.2 % (train, 20 grasps per object) and from 6.9 % to 13.1 % (YCB); most of the
+   remaining failures close on nothing (the fingers reach at most ~5 cm below the palm
+   plane) or lose the object during the lift. 0-2 cm gave the same within noise and more
+   rejected candidates.
+
+Rates of the final defaults are in ``docs/data.md``.
 """
 
 from __future__ import annotations
@@ -101,10 +109,10 @@ class HeuristicSettings(BaseModel):
     approach: Approach = "palm"
     """``"palm"``: palm_link +z along the outward normal (the palm faces the surface).
     ``"fingers"``: palm_link +x along the inward normal, the literal original reading."""
-    min_distance_m: float = Field(default=0.015, ge=0.0)
+    min_distance_m: float = Field(default=0.005, ge=0.0)
     """Closest distance [m] of the grasp point from the surface point along the normal
     (the original: 0.045, measured at the palm origin)."""
-    max_distance_m: float = Field(default=0.035, ge=0.0)
+    max_distance_m: float = Field(default=0.025, ge=0.0)
     """Farthest distance [m] of the grasp point from the surface point along the normal
     (the original: 0.115)."""
     grasp_offset_m: tuple[float, float] = GRASP_OFFSET_M

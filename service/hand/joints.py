@@ -68,21 +68,26 @@ def _preshape(thumb: Sequence[float], finger: Sequence[float]) -> Float64Array:
     return np.concatenate([np.asarray(thumb, dtype=np.float64)] + [np.asarray(finger)] * 4)
 
 
-_THUMB_OPPOSITION = -0.1
-# Thumb abduction -0.1 rad sends the closing thumb tip between the index and middle
-# fingertips: of thumb abduction values in [-0.26, 0.26] it minimises the closest approach
-# of the thumb tip to the index/middle tip midpoint during a full closure (1.6 cm).
+_THUMB_ABDUCTION = 0.261799
+# Thumb abduction at its upper limit (+15 degrees). The straight open thumb then lies 7-9 cm
+# to the side of the palm centre line (palm_link y) and 2.5 cm below the palm plane, instead
+# of 5 cm to the side and 4 cm below at -0.1: objects up to ~10 cm wide fit between it and
+# the little finger, and it no longer sits in the way of a palm-down grasp. Its proximal
+# flexion stays 0.1 (at 0 it would touch the palm box at this abduction). Closing still
+# sweeps its tip across the palm (toward -y, +z) onto the object's side. Measured with
+# ``benchmarks/heuristic_sweep.py`` (docs/data.md, "Heuristic grasps"): among abduction
+# -0.26, -0.1 and +0.26 this gives the most successes and the fewest placement collisions.
 
-OPEN_PRESHAPE: Float64Array = _preshape(thumb=(_THUMB_OPPOSITION, 0.1, 0.0), finger=(0.0, 0.0, 0.0))
-"""(15,) float [rad], the open hand: fingers straight with abduction 0; the thumb opposed
-(abduction -0.1, toward the gap between index and middle) and flexed 0.1 at the proximal
-joint."""
+OPEN_PRESHAPE: Float64Array = _preshape(thumb=(_THUMB_ABDUCTION, 0.1, 0.0), finger=(0.0, 0.0, 0.0))
+"""(15,) float [rad], the open hand: every finger straight with abduction 0; the thumb
+swung out to its abduction limit (+0.26) and flexed 0.1 at the proximal joint, the widest
+thumb-to-finger aperture across the palm that keeps it clear of the palm."""
 
 HALF_CLOSED_PRESHAPE: Float64Array = _preshape(
-    thumb=(_THUMB_OPPOSITION, 0.6, 0.4), finger=(0.0, 0.6, 0.4)
+    thumb=(_THUMB_ABDUCTION, 0.6, 0.4), finger=(0.0, 0.6, 0.4)
 )
 """(15,) float [rad], half closed: proximal 0.6, medial + distal 0.4 on every finger
-(about 40 % of the proximal and 35 % of the medial range), the thumb opposed as in
+(about 40 % of the proximal and 35 % of the medial range), the thumb abducted as in
 :data:`OPEN_PRESHAPE`."""
 
 

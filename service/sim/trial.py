@@ -1,4 +1,4 @@
-"""The simulated grasp trial: place, close, lift, hold (the lift test of method doc §10).
+"""The simulated grasp trial: place, close, squeeze, lift, hold (the lift test of method doc §10).
 
 A trial executes one grasp, the pose of ``palm_link`` plus the 15-joint pre-shape
 (``docs/hand-dlr-hit-ii.md``), on one object with a floating hand (no arm):
@@ -14,9 +14,10 @@ A trial executes one grasp, the pose of ``palm_link`` plus the 15-joint pre-shap
    abduction ``<F>_0`` holds its pre-shape value. Closing ends when every flexion joint has
    stalled (on the object or at its limit) or after ``close_time_s``. If no hand link
    touches the object then, the trial stops: ``"failure"``, ``"no_contact_after_close"``.
-3. **Lift.** The base target rises ``lift_height_m`` along world +z over ``lift_time_s``
+3. **Squeeze.** The hand rests for ``squeeze_time_s`` while the fingers keep their commands.
+4. **Lift.** The base target rises ``lift_height_m`` along world +z over ``lift_time_s``
    (smooth-step profile: zero velocity at both ends), the fingers keep squeezing.
-4. **Hold** for ``hold_time_s``. **Success** when the object rose at least
+5. **Hold** for ``hold_time_s``. **Success** when the object rose at least
    ``success_height_m`` and still touches the hand; otherwise ``"failure"`` with reason
    ``"lost_contact"`` (object no longer touches the hand; a trial stops early once contact is
    lost for ``lost_contact_time_s`` during lift or hold) or ``"slipped_during_lift"``
@@ -31,6 +32,10 @@ settles under gravity for ``settle_time_s`` (hand parked far away). With ``table
 there is no table, the object floats at exactly ``object_pose`` and gravity is **off** until
 the lift starts (it is switched on once the fingers have closed), so that closing does
 not need the object to be supported.
+
+Contacts: lateral friction ``friction`` (0.8) on hand, object and table; torsional friction
+``spinning_friction_m`` on the hand links and the object (see :class:`TrialSettings`); no
+rolling friction.
 
 Grasps are given in the **object frame**: the frame of the object's URDF base link (or of
 the bare mesh's vertices) at the start of each trial, i.e. its pose after spawning and
@@ -57,7 +62,7 @@ from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.hand.joints import JOINT_NAMES_15, JOINT_NAMES_20, expand_15_to_20
 from service.hand.kinematics import palm_to_base
-from service.sim.pybullet_world import PybulletWorld
+from service.sim.pybullet_world import PybulletWorld, pybullet
 from service.typed import Float64Array
 from service.validation import as_finite_array
 
@@ -119,6 +124,17 @@ class TrialSettings(BaseModel):
     """Flexion joints slower than this [rad/s] count as stalled."""
     stall_time_s: float = Field(default=0.05, ge=0.0)
     """All flexion joints must be stalled for this long [s] to end closing early."""
+    squeeze_time_s: float = Field(default=0.1, ge=0.0)
+    """Time [s] the closed fingers keep squeezing (same targets and torque limits as while
+    closing) with the hand at rest before the lift starts, so that the grip has settled when
+    the object is accelerated."""
+    spinning_friction_m: float = Field(default=0.003, ge=0.0)
+    """Torsional ("spinning") friction [m] of the hand and object links: the friction torque
+    about a contact normal per newton of normal force; 0 turns it off (Bullet's default).
+    Bullet's contacts are points, which resist no torsion about their normal, so a grasped
+    object pivots freely about a fingertip; a real (soft) finger pad touches over a patch of
+    radius a, which gives 2/3 * mu * a for uniform pressure: 0.003 m for mu = 0.8 and
+    a of about 5-6 mm. Lateral friction stays ``friction``; rolling friction stays 0."""
     lift_height_m: float = Field(default=0.20, gt=0.0)
     """Height [m] the hand rises (0.20 m in the protocol)."""
     lift_time_s: float = Field(default=0.5, gt=0.0)
@@ -286,6 +302,16 @@ class _Trial:
             if self.steps >= min_steps and still >= still_needed:
                 break
 
+    def _squeeze(self, preshape20: Float64Array) -> None:
+        """Keep the fingers squeezing, hand at rest, for ``squeeze_time_s``."""
+        s = self.settings
+        if s.squeeze_time_s <= 0.0:
+            return
+        end = self.steps + self._steps_for(s.squeeze_time_s)
+        while self.steps < end and not self._timed_out():
+            self._command_fingers(preshape20)
+            self._step(s.control_every)
+
     def _lift_and_hold(self, base_pose: Float64Array, preshape20: Float64Array) -> bool:
         """Raise the hand and hold; False if contact was lost for too long (early stop)."""
         s, world = self.settings, self.world
@@ -322,6 +348,7 @@ class _Trial:
         self._step(1)  # contacts of the final closed configuration
         if not self.world.hand_contact_links(self.object):
             return self._result("failure", self._object_z() - start_z, "no_contact_after_close")
+        self._squeeze(preshape20)
         kept = self._lift_and_hold(base_pose, preshape20)
         rise = self._object_z() - start_z
         if self._timed_out():
@@ -331,6 +358,15 @@ class _Trial:
         if rise < s.success_height_m:
             return self._result("failure", rise, "slipped_during_lift")
         return self._result("success", rise, None)
+
+
+def _set_spinning_friction(world: PybulletWorld, value: float) -> None:
+    """Torsional friction ``value`` [m] on every hand link and the object."""
+    bullet = pybullet()
+    assert world.hand is not None and world.object is not None
+    links = range(-1, bullet.getNumJoints(world.hand, physicsClientId=world.client))
+    for body, link in [(world.hand, link) for link in links] + [(world.object, -1)]:
+        bullet.changeDynamics(body, link, spinningFriction=value, physicsClientId=world.client)
 
 
 def _smoothstep(x: float) -> float:
@@ -384,6 +420,8 @@ class TrialWorld:
             world.add_table(friction=s.friction)
         world.load_hand(friction=s.friction, max_base_force=s.base_max_force_n)
         body = world.load_object(object_path, pose, friction=s.friction, mesh_mass=s.mesh_mass_kg)
+        if s.spinning_friction_m > 0.0:
+            _set_spinning_friction(world, s.spinning_friction_m)
         if s.table:
             self._rest_on_table(body, pose)
         else:

@@ -46,12 +46,19 @@ def grasp_points(batch: GraspBatch) -> np.ndarray:
     return batch.translations + batch.rotations @ OFFSET
 
 
-def test_grasp_points_lie_1_5_to_3_5_cm_along_the_normal_of_a_plane() -> None:
+NEAR, FAR = HeuristicSettings().min_distance_m, HeuristicSettings().max_distance_m
+
+
+def test_default_standoff_is_0_5_to_2_5_cm() -> None:
+    assert (NEAR, FAR) == (0.005, 0.025)
+
+
+def test_grasp_points_lie_at_the_standoff_along_the_normal_of_a_plane() -> None:
     points, normals = plane()
     batch = sample_heuristic_grasps(points, normals, 2000, seed=1, settings=FIXED)
     height = grasp_points(batch)[:, 2]  # distance along the normal +z
-    assert height.min() >= 0.015 - NOISE and height.max() <= 0.035 + NOISE
-    assert height.min() < 0.01 and height.max() > 0.04  # the whole range is used
+    assert height.min() >= NEAR - NOISE and height.max() <= FAR + NOISE
+    assert height.min() < NEAR - 0.005 and height.max() > FAR + 0.005  # whole range used
 
 
 def test_grasp_points_lie_at_the_right_distance_from_a_sphere() -> None:
@@ -61,7 +68,7 @@ def test_grasp_points_lie_at_the_right_distance_from_a_sphere() -> None:
     # The surface point is p, the grasp point p + d n + noise with |noise| <= sqrt(3) cm.
     gap = np.linalg.norm(grasp_points(batch), axis=1) - radius
     bound = NOISE * np.sqrt(3)
-    assert gap.min() >= 0.015 - bound and gap.max() <= 0.035 + bound
+    assert gap.min() >= NEAR - bound and gap.max() <= FAR + bound
 
 
 def test_centre_on_cloud_puts_the_centroid_along_the_fingers() -> None:

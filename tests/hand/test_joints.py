@@ -135,6 +135,19 @@ def test_preshapes_within_limits_and_ordered() -> None:
     np.testing.assert_array_equal(HALF_CLOSED_PRESHAPE[~flexion], OPEN_PRESHAPE[~flexion])
 
 
+def test_open_thumb_is_abducted_to_its_limit_and_clear_of_the_fingers() -> None:
+    from service.hand.kinematics import forward_kinematics
+
+    thumb = JOINT_NAMES_15.index("Thumb_0")
+    assert OPEN_PRESHAPE[thumb] == pytest.approx(UPPER_15[thumb], abs=1e-6)
+    links = forward_kinematics(np.eye(4), OPEN_PRESHAPE)
+    tip = links.pose("Thumb_tip_link")[0, :3, 3]
+    little = links.pose("Little_tip_link")[0, :3, 3]
+    # ~14 cm across the palm between thumb and little fingertips (10.7 cm at abduction -0.1)
+    assert tip[1] - little[1] > 0.13
+    assert -0.035 < tip[2] < 0.0  # just below the palm plane, not 4-6 cm under it
+
+
 def test_closing_direction() -> None:
     for name, direction in zip(JOINT_NAMES_15, CLOSING_DIRECTION, strict=True):
         assert direction == (0.0 if name.endswith("_0") else 1.0)

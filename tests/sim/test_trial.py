@@ -186,3 +186,27 @@ def test_result_is_a_typed_message() -> None:
     assert TrialResult.model_validate_json(result.model_dump_json()) == result
     with pytest.raises(ValueError):
         TrialResult(label="maybe", lift_height_m=0.0)  # type: ignore[arg-type]
+
+
+def test_torsional_friction_is_set_on_hand_and_object(cube: Path) -> None:
+    from service.sim.pybullet_world import pybullet
+
+    bullet = pybullet()
+    settings = TrialSettings()
+    assert settings.friction == 0.8  # lateral friction is the documented one
+    with TrialWorld(cube, settings, object_pose=np.eye(4)) as trial_world:
+        world = trial_world.world
+        assert world.hand is not None and world.object is not None
+        for body, link in ((world.hand, -1), (world.hand, 3), (world.object, -1)):
+            info = bullet.getDynamicsInfo(body, link, physicsClientId=world.client)
+            assert info[1] == pytest.approx(0.8)  # lateral
+            assert info[7] == pytest.approx(settings.spinning_friction_m)  # spinning
+
+
+def test_squeeze_phase_before_the_lift(cube: Path) -> None:
+    (quick,) = run_trials(cube, grasps([TOP_GRASP]), TrialSettings(squeeze_time_s=0.0))
+    (squeezed,) = run_trials(cube, grasps([TOP_GRASP]))
+    assert quick.label == squeezed.label == "success"
+    assert squeezed.sim_time_s == pytest.approx(
+        quick.sim_time_s + TrialSettings().squeeze_time_s, abs=0.02
+    )

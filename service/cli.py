@@ -15,6 +15,10 @@ from collections.abc import Sequence
 # subcommand -> (module with add_arguments/run, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("service.protocol.serve_cli", "run the REST + gRPC grasp service"),
+    "train": (
+        "service.training.train_cli",
+        "train a model (lvm, cnf, cvae, evaluator) on a dataset",
+    ),
     "export": ("service.training.export_cli", "export a checkpoint to ONNX + manifest"),
     "hand": ("service.hand.cli", "the DLR-HIT II hand model (URDF export, joint tables)"),
     "render": ("service.geometry.render_cli", "render partial point clouds of an object"),

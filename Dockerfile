@@ -25,9 +25,12 @@ USER ffhflow
 ENV FFHFLOW_MODEL_STORE=/app/model_store \
     OMP_NUM_THREADS=1 \
     PYTHONUNBUFFERED=1
-# Until the grasp service lands (issue 5) the image exposes the CLI only.
+EXPOSE 8000 8001
+# Liveness through the OIP route; readiness (models loaded and warmed up) is /v2/health/ready.
+HEALTHCHECK --interval=10s --timeout=3s --start-period=60s --retries=3 \
+    CMD python -c "import urllib.request, sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/v2/health/live', timeout=2).status != 200)"
 ENTRYPOINT ["ffhflow"]
-CMD ["--help"]
+CMD ["serve", "--model-store", "/app/model_store"]
 
 FROM runtime AS sim
 USER root

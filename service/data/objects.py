@@ -35,9 +35,9 @@ from typing import Literal
 import numpy as np
 import trimesh
 from pydantic import BaseModel, ConfigDict
-from scipy.spatial.transform import Rotation
 
 from service.errors import InvalidInput
+from service.geometry.rotations import rpy_to_matrix
 from service.typed import Float64Array, IntArray
 
 SCHEMA_VERSION = 1
@@ -1001,12 +1001,6 @@ def _write_object(root: Path, generated: GeneratedObject) -> bool:
 # -------------------------------------------------------------------------- YCB objects
 
 
-def _rpy_matrix(rpy: Sequence[float]) -> Float64Array:
-    """URDF fixed-axis roll-pitch-yaw as a (3, 3) rotation: Rz(yaw) Ry(pitch) Rx(roll)."""
-    # extrinsic x-y-z angles are exactly URDF's fixed-axis roll, pitch, yaw
-    return np.asarray(Rotation.from_euler("xyz", rpy).as_matrix(), dtype=np.float64)
-
-
 def _obj_vertices(path: Path) -> Float64Array:
     """(N, 3) vertex positions of an OBJ file; enough for extents, far cheaper than loading."""
     rows = [line.split()[1:4] for line in path.read_text().splitlines() if line.startswith("v ")]
@@ -1038,7 +1032,7 @@ def ycb_spec(folder: str | os.PathLike[str]) -> ObjectSpec:
     if link is None or mass is None:
         raise InvalidInput(f"folder: {files['urdf']} has no link mass", field="folder")
     origin = link.find("visual/origin")
-    rotation = _rpy_matrix(_floats(origin.get("rpy") if origin is not None else None, 3))
+    rotation = rpy_to_matrix(*_floats(origin.get("rpy") if origin is not None else None, 3))
     turned = _obj_vertices(files["visual"]) @ rotation.T
     extents = (turned.max(axis=0) - turned.min(axis=0)).round(6)
     com_origin = link.find("inertial/origin")

@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 comma := ,
 OUT ?= out
 
-.PHONY: venv serve test lint format bench clean
+.PHONY: venv serve demo test lint format bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -21,14 +21,16 @@ $(STAMP): pyproject.toml requirements/constraints.txt | $(PY)
 
 venv: $(STAMP)
 
-# The main job. Until the grasp service lands (issue 5), it builds the hand model and renders
-# partial views of a YCB object with it, and says so.
+# The main job: the REST (:8000, docs at /docs) and gRPC (:8001) grasp service with the
+# bundled default model from model_store/.
 serve: $(STAMP)
-	@echo "make serve: the REST/gRPC grasp service is not built yet; running the current main job:"
-	@echo "  writing the DLR-HIT II hand URDF and rendering partial views of a YCB object into $(OUT)/"
+	@echo "make serve: starting the grasp service: REST http://localhost:8000 (docs: /docs), gRPC :8001"
+	$(VENV)/bin/ffhflow serve --model-store model_store
+
+# The geometry demo that was the main job before the service existed.
+demo: $(STAMP)
 	$(VENV)/bin/ffhflow hand urdf -o $(OUT)/hand.urdf
 	$(VENV)/bin/ffhflow render --object tests/testdata/ycb/YcbMustardBottle/model.urdf --views 4 --out $(OUT)/render
-	@echo "done: see $(OUT)/hand.urdf and $(OUT)/render/*.png"
 
 # pytest exits 5 when it collects nothing: treat that as a failure so CI never passes on nothing.
 test: $(STAMP)

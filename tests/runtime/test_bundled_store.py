@@ -1,0 +1,46 @@
+"""The model committed in model_store/ loads (checksums, warm-up) and answers.
+
+This guards the bundled weights themselves: a truncated or re-exported file without an
+updated manifest makes the server not-ready, and this test fails first.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.runtime.model_store import ModelStore
+from service.types import GenerateRequest
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "docs" / "examples" / "mustard_bottle_camera.f32"
+
+
+@pytest.fixture(scope="module")
+def store() -> ModelStore:
+    store = ModelStore(ROOT / "model_store")
+    store.load()
+    return store
+
+
+def test_bundled_model_is_ready(store: ModelStore) -> None:
+    assert store.ready, [m.error for m in store.models()]
+    names = {(m.name, m.version) for m in store.models()}
+    assert ("ffhflow-lvm", "1") in names
+
+
+def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:
+    points = np.fromfile(EXAMPLE, dtype="<f4").reshape(-1, 3)
+    info, pipeline = store.get(None, None)
+    result = pipeline.generate(
+        GenerateRequest(points=points, frame_id="camera", top_k=5, seed=0, num_samples=100)
+    )
+    assert result.model == info.name and len(result.grasps) == 5
+    assert result.grasps.frame_id == "camera"
+    assert np.all(np.isfinite(result.scores.score))
+    assert np.all(np.diff(result.scores.score) <= 1e-12)  # best first
+    # Palm positions lie near the object (the cloud is ~0.65 m in front of the camera).
+    distance = np.linalg.norm(result.grasps.translations - points.mean(axis=0), axis=1)
+    assert np.all(distance < 0.5)

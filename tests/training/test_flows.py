@@ -101,7 +101,8 @@ def case_and_flow(request):
 
 
 def test_there_is_a_case_per_config_flow():
-    assert len(CONFIG_CASES) == 6  # lvm_{cpu,paper} x 2 flows + cnf_{cpu,paper}
+    # lvm_{cpu,cpu_preview,paper} x 2 flows + cnf_{cpu,paper}
+    assert len(CONFIG_CASES) == 8
 
 
 def test_invertibility(case_and_flow):

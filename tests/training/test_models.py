@@ -24,6 +24,7 @@ M = 48  # basis points of the tiny models
 EXPECTED_PARAMETERS = {
     "lvm_paper": 51_104_572,
     "lvm_cpu": 17_185_596,
+    "lvm_cpu_preview": 17_185_596,  # lvm_cpu with 5k steps: the bundled preview model
     "cnf_paper": 28_365_356,
     "cnf_cpu": 11_743_788,
     "cvae": 13_987_928,
@@ -79,7 +80,7 @@ def vectors(euler, translations, joints, param):
 @pytest.mark.parametrize("name", sorted(EXPECTED_PARAMETERS))
 def test_config_files_load_and_have_the_documented_sizes(name):
     config = cfg.load_config(CONFIG_DIR / f"{name}.json")
-    assert config.size in ("paper", "cpu")
+    assert config.size in ("paper", "cpu", "cpu-preview")
     assert mdl.count_parameters(mdl.build_model(config)) == EXPECTED_PARAMETERS[name]
 
 

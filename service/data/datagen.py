@@ -13,7 +13,10 @@ Per object (method doc §12, our simulator):
 3. **Grasps.** ``M`` heuristic grasps (:func:`~service.data.heuristic.sample_heuristic_grasps`,
    default settings) are drawn from the **union of the K stored views expressed in the object
    frame** (their camera-facing normals are outward on the visible surface), so every grasp
-   approaches a surface some camera saw.
+   approaches a surface some camera saw. With ``reject_collisions`` (the CLI's default) the
+   sampler discards candidates whose hand overlaps the cloud or the table (the plane z = 0
+   expressed in the object frame at the settled pose) and may return fewer than ``M``; an
+   object without any collision-free candidate is stored with zero grasps and a note.
 4. **Labels.** Every grasp runs the lift test (:mod:`service.sim.trial`): ``success``,
    ``failure`` (executed, not lifted) or ``collision`` (the placed hand overlaps the object or
    table; rejected by the placement check without simulating).
@@ -201,13 +204,23 @@ class DatagenSettings(BaseModel):
     """The grasp sampler's settings (its defaults unless given)."""
     trial: TrialSettings = Field(default_factory=TrialSettings)
     """The lift test's settings (its defaults unless given)."""
+    reject_collisions: bool = False
+    """Sample with the sampler's ``reject_collisions`` and the table as ``support_plane``
+    (:func:`sampler_settings`): fewer than ``grasps`` grasps per object may be stored. False
+    here so that a ``dataset.json`` from before the field reads as what made it;
+    :func:`make_settings` and the CLI default to True."""
 
     def digest(self) -> str:
-        """sha256 over the generator and schema versions and every setting."""
+        """sha256 over the generator and schema versions and every setting.
+
+        ``reject_collisions=False`` is left out of the hashed settings, so datasets made
+        before the field existed keep their digest (and resume with it off).
+        """
+        exclude = None if self.reject_collisions else {"reject_collisions"}
         payload = {
             "schema_version": SCHEMA_VERSION,
             "generator_version": GENERATOR_VERSION,
-            "settings": self.model_dump(mode="json"),
+            "settings": self.model_dump(mode="json", exclude=exclude),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -219,6 +232,7 @@ def make_settings(
     grasps: int = DEFAULT_GRASPS,
     max_points: int = 0,
     voxel_size_m: float = 0.0,
+    reject_collisions: bool = True,
 ) -> DatagenSettings:
     """Validated settings from the command-line knobs (the rest at their defaults).
 
@@ -228,7 +242,12 @@ def make_settings(
     """
     try:
         view_settings = ViewSettings(count=views, max_points=max_points, voxel_size_m=voxel_size_m)
-        return DatagenSettings(seed=seed, grasps=grasps, views=view_settings)
+        return DatagenSettings(
+            seed=seed,
+            grasps=grasps,
+            views=view_settings,
+            reject_collisions=bool(reject_collisions),
+        )
     except ValidationError as error:
         location = error.errors()[0]["loc"]
         name = str(location[-1]) if location else "settings"
@@ -480,6 +499,39 @@ def write_view(path: Path, view: ViewData) -> None:
 # ------------------------------------------------------------------------------ grasps
 
 
+def table_plane(T_world_object: Float64Array) -> tuple[float, float, float, float]:
+    """The table (world plane z = 0) in the object frame, as the sampler's ``support_plane``.
+
+    With ``T_world_object = (R, t)``: ``up = R.T @ e_z`` and ``offset = -up @ (R.T @ t)``
+    (= ``-t_z``); object-frame points ``p`` with ``up @ p < offset`` are below the table.
+    """
+    pose = np.asarray(T_world_object, dtype=np.float64)
+    rotation, translation = pose[:3, :3], pose[:3, 3]
+    up = rotation.T @ np.array([0.0, 0.0, 1.0])
+    offset = -float(up @ (rotation.T @ translation))
+    return (float(up[0]), float(up[1]), float(up[2]), offset)
+
+
+def sampler_settings(settings: DatagenSettings, T_world_object: Float64Array) -> HeuristicSettings:
+    """The sampler's settings for an object settled at ``T_world_object``.
+
+    ``settings.heuristic`` as given; with ``settings.reject_collisions`` also
+    ``reject_collisions=True`` and the table (:func:`table_plane`; none with
+    ``trial.table=False``) as ``support_plane``.
+    """
+    if not settings.reject_collisions:
+        return settings.heuristic
+    plane = table_plane(T_world_object) if settings.trial.table else None
+    return settings.heuristic.model_copy(update={"reject_collisions": True, "support_plane": plane})
+
+
+def _no_grasps() -> GraspBatch:
+    """An empty batch in the object frame."""
+    return GraspBatch(
+        np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, len(JOINT_NAMES_15))), "object"
+    )
+
+
 def sample_object_grasps(
     views: Sequence[ViewData], count: int, settings: HeuristicSettings, seed: int
 ) -> GraspBatch:
@@ -492,7 +544,11 @@ def sample_object_grasps(
         seed: Seed of the sampler's generator.
 
     Returns:
-        M grasps, ``frame_id="object"``.
+        M grasps, ``frame_id="object"`` (fewer with ``settings.reject_collisions``).
+
+    Raises:
+        InvalidInput: With ``settings.reject_collisions``, no collision-free candidate at all
+            (``field="settings"``).
     """
     points, normals = [], []
     for view in views:
@@ -617,7 +673,11 @@ class ObjectRecord(BaseModel):
     rendered_points: list[int]
     """Object points each camera saw, before thinning and capping."""
     grasps: int
-    """Grasps M simulated."""
+    """Grasps simulated and stored (fewer than ``requested_grasps`` with collision rejection)."""
+    requested_grasps: int | None = None
+    """Grasps M asked of the sampler (None in records from before the field: = ``grasps``)."""
+    sampler_note: str | None = None
+    """Why the object has no grasps (no collision-free candidate), else None."""
     labels: dict[str, int]
     """Grasps per label."""
     failure_reasons: dict[str, int]
@@ -648,9 +708,12 @@ class PreparedObject:
     Attributes:
         task: The object.
         views: Its views.
-        grasps: M grasps in the object frame.
+        grasps: The sampled grasps in the object frame (M, or fewer with collision
+            rejection; none when no candidate was collision-free).
         T_world_object: (4, 4) settled pose; ``T_world_object_requested``: the spawn pose.
         seconds: Wall time [s] spent so far.
+        requested_grasps: M asked of the sampler.
+        sampler_note: Why there are no grasps (the sampler's message), else None.
     """
 
     task: ObjectTask
@@ -659,6 +722,8 @@ class PreparedObject:
     T_world_object: Float64Array
     T_world_object_requested: Float64Array
     seconds: float
+    requested_grasps: int = 0
+    sampler_note: str | None = None
 
 
 def requested_pose() -> Float64Array:
@@ -682,7 +747,14 @@ def prepare_object(
     views = render_views(task.urdf, T_world_object, settings.views, seeds)
     for k, view in enumerate(views):
         write_view(task.folder / view_file(k), view)
-    grasps = sample_object_grasps(views, settings.grasps, settings.heuristic, seeds.grasps)
+    sampler = sampler_settings(settings, T_world_object)
+    note = None
+    try:
+        grasps = sample_object_grasps(views, settings.grasps, sampler, seeds.grasps)
+    except InvalidInput as error:
+        if not (sampler.reject_collisions and error.field == "settings"):
+            raise
+        grasps, note = _no_grasps(), f"no collision-free grasp: {error.message}"
     return PreparedObject(
         task=task,
         views=tuple(views),
@@ -690,6 +762,8 @@ def prepare_object(
         T_world_object=np.asarray(T_world_object, dtype=np.float64),
         T_world_object_requested=requested_pose(),
         seconds=time.perf_counter() - started,
+        requested_grasps=settings.grasps,
+        sampler_note=note,
     )
 
 
@@ -725,6 +799,8 @@ def finish_object(
         points=[len(view.points) for view in prepared.views],
         rendered_points=[view.rendered_points for view in prepared.views],
         grasps=len(prepared.grasps),
+        requested_grasps=prepared.requested_grasps or len(prepared.grasps),
+        sampler_note=prepared.sampler_note,
         labels=labels.counts(),
         failure_reasons=labels.reasons(),
         seconds={"prepare": round(prepared.seconds, 4), "trials": round(trial_seconds, 4)},
@@ -782,6 +858,10 @@ class LabelCounts(BaseModel):
 
     objects: int = 0
     views: int = 0
+    requested_grasps: int = 0
+    """Grasps asked of the sampler (``grasps`` are those it returned, all simulated)."""
+    objects_without_grasps: int = 0
+    """Objects where no candidate was collision-free (stored with zero grasps)."""
     grasps: int = 0
     success: int = 0
     failure: int = 0
@@ -800,9 +880,12 @@ class LabelCounts(BaseModel):
 
     def add(self, record: ObjectRecord) -> LabelCounts:
         """These counts plus one object's."""
+        requested = record.grasps if record.requested_grasps is None else record.requested_grasps
         return LabelCounts(
             objects=self.objects + 1,
             views=self.views + record.views,
+            requested_grasps=self.requested_grasps + requested,
+            objects_without_grasps=self.objects_without_grasps + (record.grasps == 0),
             grasps=self.grasps + record.grasps,
             success=self.success + record.labels.get("success", 0),
             failure=self.failure + record.labels.get("failure", 0),
@@ -869,6 +952,12 @@ def format_summary(summary: Summary) -> str:
         lines += [row(split, family, counts) for family, counts in sorted(families.items())]
         lines.append(row(f"**{split}**", "all", summary.by_split[split]))
     lines.append(row("**all**", "all", summary.total))
+    total = summary.total
+    if total.requested_grasps != total.grasps:
+        lines.append(
+            f"\nCollision rejection: {total.grasps} of {total.requested_grasps} requested grasps "
+            f"sampled; {total.objects_without_grasps} objects without any"
+        )
     if summary.failure_reasons:
         reasons = ", ".join(f"{name} {n}" for name, n in summary.failure_reasons.items())
         lines.append(f"\nReasons (collision and failure): {reasons}")
@@ -1051,7 +1140,8 @@ def _check_compatible(out_dir: Path, settings: DatagenSettings, ref: ManifestRef
     if existing.config_digest != settings.digest():
         raise InvalidInput(
             f"out: {out_dir} holds a dataset made with other settings (seed, views, grasps, "
-            "point budget, sampler or trial settings); use a new folder or the same settings",
+            "point budget, collision rejection, sampler or trial settings); use a new folder "
+            "or the same settings",
             field="out",
         )
     if existing.manifest.digest != ref.digest:
@@ -1265,13 +1355,14 @@ def _urdf_assets(urdf: Path) -> dict[str, bytes]:
     return assets
 
 
-def job_ids(object_id: str, settings: DatagenSettings) -> list[str]:
+def job_ids(object_id: str, settings: DatagenSettings, count: int | None = None) -> list[str]:
     """Queue job ids of an object's grasp chunks (<= ``MAX_GRASPS`` grasps each).
 
+    ``count`` is the number of sampled grasps (default ``settings.grasps``; none: no jobs).
     The ids carry the settings digest, so a resumed run finds its earlier jobs (submission is
     idempotent) and a run with other settings never reuses them.
     """
-    chunks = math.ceil(settings.grasps / MAX_GRASPS)
+    chunks = math.ceil((settings.grasps if count is None else count) / MAX_GRASPS)
     key = object_id
     if len(key) > 40 or not all(c.isalnum() or c in "_.-" for c in key):
         key = hashlib.sha256(object_id.encode()).hexdigest()[:16]
@@ -1285,7 +1376,7 @@ def _submit(prepared: PreparedObject, settings: DatagenSettings, client: Any) ->
 
     urdf = prepared.task.urdf
     ref = ObjectRef(urdf_text=urdf.read_text(), assets=_urdf_assets(urdf))
-    ids = job_ids(prepared.task.spec.id, settings)
+    ids = job_ids(prepared.task.spec.id, settings, len(prepared.grasps))
     for k, job_id in enumerate(ids):
         chunk = prepared.grasps[
             list(range(k * MAX_GRASPS, min(len(prepared.grasps), (k + 1) * MAX_GRASPS)))
@@ -1560,6 +1651,8 @@ __all__ = [
     "make_settings",
     "object_folder",
     "object_seeds",
+    "sampler_settings",
     "summarize",
+    "table_plane",
     "view_file",
 ]

@@ -2,7 +2,8 @@
 
     ffhflow datagen --objects data/objects --out data/dataset [--splits train similar]
                     [--views K] [--grasps M] [--seed S] [--workers N] [--limit N]
-                    [--max-points N] [--voxel M] [--queue URL [--queue-name NAME]]
+                    [--max-points N] [--voxel M] [--no-reject-collisions]
+                    [--queue URL [--queue-name NAME]]
 
 Re-running the same command resumes: complete objects are skipped. A progress bar with an
 ETA goes to stderr, the summary (counts per split, family and label) to stdout; it is also
@@ -74,6 +75,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="M",
         help="keep one point per voxel of M metres (default 0 = off)",
+    )
+    parser.add_argument(
+        "--reject-collisions",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="sample only grasps whose hand clears the cloud and the table (fewer than M "
+        "per object may be stored; default on)",
     )
     parser.add_argument(
         "--queue",
@@ -161,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
             grasps=args.grasps,
             max_points=args.max_points,
             voxel_size_m=args.voxel,
+            reject_collisions=args.reject_collisions,
         )
         queue = None if args.queue is None else QueueOptions(url=args.queue, name=args.queue_name)
         report = generate_dataset(

@@ -1,7 +1,8 @@
 """The dataset generator: CLI on a tiny set, determinism, resume, frames, summary, validation.
 
-The tiny set is 3 procedural objects (2 train, 1 similar) x 2 views x 20 grasps, generated in
-a temporary folder; the whole module runs in well under 2 minutes on 2 cores. A queue test
+The tiny set is 3 procedural objects (2 train, 1 similar) x 2 views x 20 requested grasps
+(collision rejection on, the CLI default, so some objects may store fewer), generated in a
+temporary folder; the whole module runs in well under 2 minutes on 2 cores. A queue test
 runs the trials through a real ``sim-worker`` on an SQLite queue.
 """
 
@@ -112,13 +113,18 @@ def test_cli_writes_the_documented_layout(dataset: tuple[Path, str, str]) -> Non
         "train_cylinder_0000",
         "similar_box_0000",
     ]
+    assert info.settings.reject_collisions  # the CLI default
     for entry in info.objects:
         folder = root / entry.path
         names = sorted(p.name for p in folder.iterdir())
         assert names == [DONE_FILE, GRASPS_FILE, view_file(0), view_file(1)]
+        record = ObjectRecord.model_validate_json((folder / DONE_FILE).read_text())
+        assert record.requested_grasps == 20 and 1 <= record.grasps == entry.grasps <= 20
+        assert record.sampler_note is None
+        m = record.grasps
         with np.load(folder / GRASPS_FILE) as grasps:
-            assert grasps["T_object_palm"].shape == (20, 4, 4)
-            assert grasps["joints"].shape == (20, 15)
+            assert grasps["T_object_palm"].shape == (m, 4, 4)
+            assert grasps["joints"].shape == (m, 15)
             assert tuple(grasps["joint_names"]) == JOINT_NAMES_15
             assert grasps["label"].dtype == np.int8 and set(grasps["label"]) <= {0, 1, 2}
             assert grasps["lift_height"].dtype == np.float32
@@ -127,7 +133,10 @@ def test_cli_writes_the_documented_layout(dataset: tuple[Path, str, str]) -> Non
             assert view["normals"].dtype == np.float16
             np.testing.assert_allclose(view["points"].mean(axis=0), 0.0, atol=1e-5)
             assert view["T_camera_centroid"].shape == (4, 4)
-    assert "3 objects generated" in stdout and "| **all** | all | 3 | 6 | 60 |" in stdout
+    grasps = info.summary.total.grasps
+    assert "3 objects generated" in stdout and f"| **all** | all | 3 | 6 | {grasps} |" in stdout
+    if grasps < 60:
+        assert f"{grasps} of 60 requested grasps sampled; 0 objects without any" in stdout
     assert "ETA" in stderr and "3/3 objects" in stderr  # the progress bar
 
 
@@ -136,10 +145,12 @@ def test_summary_counts_add_up(dataset: tuple[Path, str, str]) -> None:
     info = load_dataset(root)
     summary = info.summary
     total = summary.total
-    assert (total.objects, total.views, total.grasps) == (3, 6, 60)
+    assert (total.objects, total.views, total.requested_grasps) == (3, 6, 60)
+    assert 3 <= total.grasps <= 60 and total.objects_without_grasps == 0
+    assert total.grasps == sum(o.grasps for o in info.objects)
     assert total.success + total.failure + total.collision == total.grasps
     for group in (summary.by_split, summary.by_family):
-        for field in ("objects", "grasps", "success", "failure", "collision"):
+        for field in ("objects", "requested_grasps", "grasps", "success", "failure", "collision"):
             assert sum(getattr(c, field) for c in group.values()) == getattr(total, field)
     for split, families in summary.by_split_family.items():
         assert sum(c.grasps for c in families.values()) == summary.by_split[split].grasps
@@ -210,6 +221,75 @@ def test_resume_redoes_only_the_object_without_marker(
     assert {p: p.stat().st_mtime_ns for p in kept} == kept  # the others were not rewritten
     assert_same_arrays(root, copy)
     assert load_dataset(copy).summary == load_dataset(root).summary
+
+
+def test_collision_rejection_lowers_the_collision_share(
+    objects: Path, dataset: tuple[Path, str, str], tmp_path: Path
+) -> None:
+    root, _, _ = dataset
+    code, _, err = run_cli(
+        "datagen", "--objects", objects, "--out", tmp_path, *TINY, "--limit", "1",
+        "--no-reject-collisions", "--quiet",
+    )  # fmt: skip
+    assert code == 0, err
+    off = load_dataset(tmp_path)
+    assert not off.settings.reject_collisions
+    assert off.config_digest != load_dataset(root).config_digest
+    ids = [o.id for o in off.objects]
+    assert ids == ["train_box_0000", "similar_box_0000"]
+    on_labels = np.concatenate([load_object_grasps(root, i).label for i in ids])
+    off_labels = np.concatenate([load_object_grasps(tmp_path, i).label for i in ids])
+    collision = LABELS.index("collision")
+    assert len(off_labels) == 40 and 2 <= len(on_labels) <= 40
+    assert np.mean(on_labels == collision) < np.mean(off_labels == collision)
+    # without rejection nothing is dropped: requested == stored, no summary line about it
+    assert off.summary.total.requested_grasps == off.summary.total.grasps == 40
+
+
+def test_table_plane_in_the_object_frame() -> None:
+    T_world_object = np.eye(4)
+    T_world_object[:3, :3] = rpy_to_matrix(0.3, -0.2, 1.1)
+    T_world_object[:3, 3] = [0.05, -0.02, 0.03]
+    nx, ny, nz, offset = datagen.table_plane(T_world_object)
+    up = np.array([nx, ny, nz])
+    rng = np.random.default_rng(0)
+    points_object = rng.uniform(-0.2, 0.2, (200, 3))
+    world_z = points_object @ T_world_object[:3, :3].T[:, 2] + T_world_object[2, 3]
+    np.testing.assert_array_equal(points_object @ up < offset, world_z < 0)
+    settings = datagen.make_settings()
+    sampler = datagen.sampler_settings(settings, T_world_object)
+    assert sampler.reject_collisions and sampler.support_plane == (nx, ny, nz, offset)
+    off = datagen.make_settings(reject_collisions=False)
+    assert datagen.sampler_settings(off, T_world_object) == off.heuristic
+    assert off.digest() != settings.digest()
+    assert datagen.DatagenSettings().digest() == off.digest()  # the field's default is off
+
+
+def test_an_object_without_collision_free_grasps_is_stored_empty(
+    objects: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def none_free(*args: object, **kwargs: object) -> GraspBatch:
+        raise InvalidInput("settings: no collision-free grasp in 500 candidates", field="settings")
+
+    monkeypatch.setattr(datagen, "sample_heuristic_grasps", none_free)
+    settings = datagen.make_settings(views=2, grasps=5)
+    report = datagen.generate_dataset(objects, tmp_path, settings, limit=1)
+    assert not report.failed and report.generated == ("train_box_0000",)
+    record = datagen.read_record(tmp_path / "train" / "train_box_0000")
+    assert record is not None
+    assert (record.grasps, record.requested_grasps) == (0, 5)
+    assert record.labels == {"success": 0, "failure": 0, "collision": 0}
+    assert record.sampler_note is not None and "no collision-free grasp" in record.sampler_note
+    total = report.info.summary.total
+    assert (total.grasps, total.requested_grasps, total.objects_without_grasps) == (0, 5, 1)
+    grasps = load_object_grasps(tmp_path, "train_box_0000")
+    assert len(grasps.grasps) == 0 and grasps.label.shape == (0,)
+    assert "0 of 5 requested grasps sampled; 1 objects without any" in datagen.format_summary(
+        report.info.summary
+    )
+    # a resumed run keeps it
+    again = datagen.generate_dataset(objects, tmp_path, settings, limit=1)
+    assert again.skipped == ("train_box_0000",) and not again.generated
 
 
 def test_a_second_split_extends_the_dataset(objects: Path, tmp_path: Path) -> None:

@@ -126,9 +126,3 @@ class UnsupportedMediaType(GraspServiceError):
 
     status = 415
     code = "unsupported_media_type"
-
-
-def require_field(condition: bool, message: str, field: str) -> None:
-    """Raise :class:`InvalidInput` naming ``field`` unless ``condition`` holds."""
-    if not condition:
-        raise InvalidInput(f"{field}: {message}", field=field)

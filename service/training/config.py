@@ -105,6 +105,15 @@ class OptimizerConfig(_Config):
     weight_decay: float = 5e-4
     batch_size: int = 64
     steps: int = 200_000
+    # Stability (the 2026-12 lvm run diverged at step ~4,500 without these): the global
+    # gradient norm is clipped to this value (None: no clipping) ...
+    grad_clip_norm: float | None = Field(None, gt=0.0)
+    # ... and the learning rate follows a linear warm-up over ``warmup_steps`` then, with
+    # ``schedule="cosine"``, decays to ``lr * min_lr_ratio`` at ``steps``. The evaluator keeps
+    # its plateau schedule (``constant`` here).
+    schedule: Literal["constant", "cosine"] = "constant"
+    warmup_steps: int = Field(0, ge=0)
+    min_lr_ratio: float = Field(0.05, ge=0.0, le=1.0)
 
 
 class LVMConfig(_Config):
@@ -167,7 +176,8 @@ class HardNegativeConfig(_Config):
 
 
 class EvaluatorConfig(_Config):
-    """FFHNet's evaluator f(g, x) on [BPS, R (9), t (3)] (section 7)."""
+    """FFHNet's evaluator f(g, x) on [BPS, R (9), t (3)] (section 7); with ``joints`` also the
+    15 pre-shape joint values [rad] (the original ignores them; issue #4 asks to try)."""
 
     kind: Literal["evaluator"] = "evaluator"
     size: str = "paper"
@@ -176,6 +186,7 @@ class EvaluatorConfig(_Config):
     inner: int = Field(256, ge=1)
     dropout: float = Field(0.3, ge=0.0, lt=1.0)
     bce_weight: float = 10.0
+    joints: bool = False
     hard_negatives: HardNegativeConfig = HardNegativeConfig()
     optimizer: OptimizerConfig = OptimizerConfig(name="adam", batch_size=5012, steps=0)
 

@@ -191,14 +191,65 @@ def _spec(name: str, *shape: int | str) -> TensorSpec:
     return TensorSpec(name, tuple(shape))
 
 
-def _density_spec(flow: ConditionalGlow, context_dim: int, description: str) -> GraphSpec:
-    """The density graph, checked on the flow's own samples: random vectors are far off the
-    data (the zero pad has a near-zero ActNorm std), where log-densities overflow."""
-    module = FlowLogProbGraph(flow)
+ContextMaker = Callable[[int, torch.Generator], Tensor]
+"""(rows, generator) -> (rows, C) example contexts for a flow graph's parity check."""
+
+
+def _normal_context(context_dim: int) -> ContextMaker:
+    """N(0, I) contexts: what a latent z looks like (the Grasp Flow of the lvm)."""
+
+    def make(rows: int, generator: torch.Generator) -> Tensor:
+        return torch.randn(rows, context_dim, generator=generator)
+
+    return make
+
+
+def _feature_context(extractor: nn.Module, bps_size: int) -> ContextMaker:
+    """Cloud features of BPS-like inputs (positive distances ~0.1 m): a trained flow's
+    coupling scales can overflow float32 far off its features, where torch and onnxruntime
+    then disagree on which sample becomes inf; real contexts keep the check meaningful."""
+
+    def make(rows: int, generator: torch.Generator) -> Tensor:
+        bps = 0.1 + 0.05 * torch.randn(rows, bps_size, generator=generator).abs()
+        was_training = extractor.training
+        extractor.eval()
+        try:
+            with torch.no_grad():
+                feature: Tensor = extractor(bps)
+        finally:
+            extractor.train(was_training)
+        return feature
+
+    return make
+
+
+def _sample_spec(
+    name: str,
+    flow: ConditionalGlow,
+    context: ContextMaker,
+    specs: tuple[tuple[TensorSpec, ...], tuple[TensorSpec, ...]],
+    description: str,
+) -> GraphSpec:
+    """A flow sampling graph checked on ``context`` and N(0, I) noise."""
 
     def make_inputs(batch: int, context_rows: int) -> tuple[Tensor, ...]:
         generator = torch.Generator().manual_seed(batch)
-        context = torch.randn(context_rows, context_dim, generator=generator)
+        return context(context_rows, generator), torch.randn(batch, flow.dim, generator=generator)
+
+    return GraphSpec(name, FlowSampleGraph(flow), specs[0], specs[1], description, make_inputs)
+
+
+def _density_spec(
+    flow: ConditionalGlow, context_dim: int, description: str, context: ContextMaker | None = None
+) -> GraphSpec:
+    """The density graph, checked on the flow's own samples: random vectors are far off the
+    data (the zero pad has a near-zero ActNorm std), where log-densities overflow."""
+    module = FlowLogProbGraph(flow)
+    make_context = context or _normal_context(context_dim)
+
+    def make_inputs(batch: int, context_rows: int) -> tuple[Tensor, ...]:
+        generator = torch.Generator().manual_seed(batch)
+        context = make_context(context_rows, generator)
         noise = torch.randn(batch, flow.dim, generator=generator)
         with torch.no_grad():
             sample, _ = module.flow.sample_from_noise(noise, context.expand(batch, -1))
@@ -231,12 +282,16 @@ def graph_specs(model: AnyModel, evaluator: Evaluator | None = None) -> list[Gra
     if isinstance(model, FFHFlowLVM):
         latent, d = model.config.latent_dim, model.param.flow_dim
         f = model.config.extractor.feature_dim
+        features = _feature_context(model.extractor, model.config.extractor.bps_size)
         specs += [
-            GraphSpec(
+            _sample_spec(
                 "prior_sample",
-                FlowSampleGraph(model.prior_flow),
-                (_spec("context", CONTEXT_BATCH, f), _spec("noise", BATCH, latent)),
-                (_spec("latent", BATCH, latent), _spec("log_prob", BATCH)),
+                model.prior_flow,
+                features,
+                (
+                    (_spec("context", CONTEXT_BATCH, f), _spec("noise", BATCH, latent)),
+                    (_spec("latent", BATCH, latent), _spec("log_prob", BATCH)),
+                ),
                 "Prior Flow: feature + N(0, I) noise -> latent z and log p(z | x)",
             ),
             GraphSpec(
@@ -254,15 +309,21 @@ def graph_specs(model: AnyModel, evaluator: Evaluator | None = None) -> list[Gra
         ]
     elif isinstance(model, FFHFlowCNF):
         f, d = model.config.extractor.feature_dim, model.param.flow_dim
+        features = _feature_context(model.extractor, model.config.extractor.bps_size)
         specs += [
-            GraphSpec(
+            _sample_spec(
                 "grasp_sample",
-                FlowSampleGraph(model.flow),
-                (_spec("context", CONTEXT_BATCH, f), _spec("noise", BATCH, d)),
-                (_spec("grasp", BATCH, d), _spec("log_prob", BATCH)),
+                model.flow,
+                features,
+                (
+                    (_spec("context", CONTEXT_BATCH, f), _spec("noise", BATCH, d)),
+                    (_spec("grasp", BATCH, d), _spec("log_prob", BATCH)),
+                ),
                 "cnf flow: feature + N(0, I) noise -> grasp vector and log p(g | x)",
             ),
-            _density_spec(model.flow, f, "cnf density: log p(g | x) of given grasp vectors"),
+            _density_spec(
+                model.flow, f, "cnf density: log p(g | x) of given grasp vectors", features
+            ),
         ]
     elif isinstance(model, CVAE):
         m, z = model.config.bps_size, model.config.latent_dim
@@ -286,7 +347,10 @@ def graph_specs(model: AnyModel, evaluator: Evaluator | None = None) -> list[Gra
             GraphSpec(
                 "evaluator",
                 EvaluatorGraph(evaluator),
-                (_spec("bps", CONTEXT_BATCH, evaluator.config.bps_size), _spec("pose", BATCH, 12)),
+                (
+                    _spec("bps", CONTEXT_BATCH, evaluator.config.bps_size),
+                    _spec("pose", BATCH, evaluator.net.grasp_features),
+                ),
                 (_spec("probability", BATCH),),
                 "Evaluator (split): BPS + palm pose (R row-major, t [m]) -> p(success)",
             )
@@ -445,7 +509,14 @@ def build_manifest(
         },
         "grasp_parameterisation": None if param is None else param.to_dict(),
         "evaluator_input": {
-            "pose": "rotation row-major (9) then translation [m] (3), object-centroid frame",
+            "pose": "rotation row-major (9) then translation [m] (3), object-centroid frame"
+            + (
+                ", then the 15 joints [rad] in hand.joint_names order"
+                if evaluator is not None
+                and isinstance(evaluator.model, Evaluator)
+                and evaluator.model.config.joints
+                else ""
+            ),
             "bps": "the same BPS feature the encoder reads",
         },
         "bps": {
@@ -454,6 +525,7 @@ def build_manifest(
             "num_points": int(checkpoint.basis.shape[0]),
             "radius_m": meta.get("bps_radius"),
             "seed": meta.get("bps_seed"),
+            "voxel_size": meta.get("bps_voxel_size"),
             "centring": "cloud mean subtracted before encoding",
             "dtype": "float32",
         },
@@ -529,6 +601,13 @@ def export_model(
         evaluator_model = evaluator.model
         if not np.array_equal(evaluator.basis, ckpt.basis):
             raise ValueError("evaluator_checkpoint: trained on a different BPS basis")
+        voxels = (evaluator.metadata.get("bps_voxel_size"), ckpt.metadata.get("bps_voxel_size"))
+        if voxels[0] != voxels[1]:
+            # One encoding per request feeds both: they must have learnt on the same features.
+            raise ValueError(
+                f"evaluator_checkpoint: trained with BPS voxel size {voxels[0]}, "
+                f"the generator with {voxels[1]}"
+            )
     if ckpt.basis.shape != (bps_size(ckpt.model.config), 3):
         raise ValueError("checkpoint: basis does not match the model's bps_size")
     out = Path(out_dir)

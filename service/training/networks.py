@@ -22,6 +22,7 @@ from service.training.config import (
 
 NEGATIVE_SLOPE = 0.2
 POSE_FEATURES = 12
+JOINT_FEATURES = 15
 """Evaluator grasp input: rotation row-major (9) + translation [m] (3)."""
 CVAE_GRASP_FEATURES = 9 + 3 + 15
 """cVAE encoder grasp input: rotation (9), translation (3), joints (15)."""
@@ -157,7 +158,8 @@ class EvaluatorNet(nn.Module):
 
     def __init__(self, config: EvaluatorConfig) -> None:
         super().__init__()
-        in_dim = config.bps_size + POSE_FEATURES
+        self.grasp_features = POSE_FEATURES + (JOINT_FEATURES if config.joints else 0)
+        in_dim = config.bps_size + self.grasp_features
         self.bps_size = config.bps_size
         self.bn0 = nn.BatchNorm1d(in_dim)
         self.block1 = ResBlock(in_dim, config.hidden, config.inner)
@@ -167,7 +169,8 @@ class EvaluatorNet(nn.Module):
         self.out = nn.Linear(config.hidden, 1)
 
     def forward(self, bps: Tensor, pose: Tensor) -> Tensor:
-        """Success logit (B,) for BPS (B, M) and pose (B, 12) rows."""
+        """Success logit (B,) for BPS (B, M) and grasp rows (B, 12): pose, or (B, 27): pose
+        then the 15 joints, when the config reads them."""
         x0 = self.bn0(torch.cat([bps, pose], dim=1))
         h = self.dropout(self.block1(x0))
         h = self.dropout(self.block2(torch.cat([h, x0], dim=1)))
@@ -249,7 +252,7 @@ class SplitEvaluator(nn.Module):
         self.eval()
 
     def forward(self, bps: Tensor, pose: Tensor) -> Tensor:
-        """Logits (N,) for a cloud (1 or N, M) and grasp poses (N, 12)."""
+        """Logits (N,) for a cloud (1 or N, M) and grasp rows (N, 12 or 27)."""
         xb = bps * self.bps_scale + self.bps_shift
         xp = pose * self.pose_scale + self.pose_shift
         h = self.block1(None, xb, xp)

@@ -202,7 +202,8 @@ def model_losses(
     if isinstance(dataset, EvaluatorDataset):
         assert isinstance(model, Evaluator)
         eb = dataset.batch(index)
-        return model.losses(eb.bps, eb.pose, eb.labels, step=step)
+        grasp = eb.pose_with_joints() if model.config.joints else eb.pose
+        return model.losses(eb.bps, grasp, eb.labels, step=step)
     batch = dataset.batch(index)
     if isinstance(model, FFHFlowLVM):
         assert batch.vector is not None
@@ -422,6 +423,25 @@ class _Progress:
     plateau_best: float | None = None
     """Lowest ``select`` of the scheduled validations: the evaluator's early stopping."""
     bad_validations: int = 0
+    skipped_steps: int = 0
+    """Steps whose loss or gradient was not finite: the update was skipped."""
+
+
+def learning_rate_at(step: int, config: OptimizerConfig, total_steps: int) -> float:
+    """The scheduled learning rate of optimiser step ``step`` (0-based).
+
+    Linear warm-up from ``lr / warmup_steps`` to ``lr`` over the first ``warmup_steps``
+    steps, then constant or a cosine decay to ``lr * min_lr_ratio`` at ``total_steps``. A
+    pure function of the step, so a resumed run follows the same schedule exactly.
+    """
+    if config.warmup_steps > 0 and step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    if config.schedule == "constant":
+        return config.lr
+    span = max(1, total_steps - config.warmup_steps)
+    progress = min(1.0, max(0.0, (step - config.warmup_steps) / span))
+    floor = config.lr * config.min_lr_ratio
+    return floor + (config.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 class _Run:
@@ -573,12 +593,35 @@ class _Run:
             training=state,
         )
 
+    @property
+    def _scheduled_lr(self) -> bool:
+        optimizer = self.config.optimizer
+        return self.scheduler is None and (
+            optimizer.schedule != "constant" or optimizer.warmup_steps > 0
+        )
+
     def train_step(self, step: int) -> dict[str, float]:
+        optimizer_config = self.config.optimizer
+        if self._scheduled_lr:
+            lr = learning_rate_at(step, optimizer_config, self.steps)
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
         index = self.train_set.step_index(step, self.batch_size)
         self.optimizer.zero_grad(set_to_none=True)
         losses = model_losses(self.model, self.train_set, index, step=step)
-        torch.autograd.backward(losses["loss"])
-        self.optimizer.step()
+        finite = bool(torch.isfinite(losses["loss"]))
+        if finite:
+            torch.autograd.backward(losses["loss"])
+            if optimizer_config.grad_clip_norm is not None:
+                # A non-finite norm means an inf/NaN gradient: skip rather than poison Adam.
+                norm = torch.nn.utils.clip_grad_norm_(
+                    self.model.parameters(), optimizer_config.grad_clip_norm
+                )
+                finite = bool(torch.isfinite(norm))
+        if finite:
+            self.optimizer.step()
+        else:
+            self.progress.skipped_steps += 1
         self.progress.step = step + 1
         return _scalars(losses)
 
@@ -660,7 +703,9 @@ class _Run:
             self.save(self.last_path, training=True)
         if not (self.out / BEST).is_file():  # no validation examples: best is the last
             self.save(self.out / BEST)
-        _say(f"{kind}: {self.status} at step {self.progress.step}/{self.steps}", self.say)
+        skipped = self.progress.skipped_steps
+        note = f" ({skipped} non-finite steps skipped)" if skipped else ""
+        _say(f"{kind}: {self.status} at step {self.progress.step}/{self.steps}{note}", self.say)
         return TrainResult(
             status=self.status,
             step=self.progress.step,

@@ -90,12 +90,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--basis", type=Path, default=None, help="BPS basis .npy (default: the seeded ball)"
     )
     parser.add_argument(
+        "--bps-voxel-size",
+        type=_positive_float,
+        default=None,
+        help="[m] voxel reduction of each cloud before BPS encoding (default: exact); "
+        "recorded in the checkpoint and the exported manifest, so serving encodes the same way",
+    )
+    parser.add_argument(
         "--no-resume", action="store_true", help="start over even if --out has last.pt"
     )
     parser.add_argument(
         "--evaluator-joints",
         action="store_true",
-        help="feed the joints to the evaluator (needs an evaluator model that reads them)",
+        help='the evaluator also reads the 15 pre-shape joints (same as "joints": true in '
+        "its config; exported and served with a 27-wide pose input)",
     )
 
 
@@ -117,14 +125,10 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"--config {args.config} is a {config.kind!r} config, not {args.kind}\n")
         return 1
     if args.evaluator_joints:
-        # The evaluator network, its split serving form, the export graph and the runtime all
-        # take a 12-d pose (section 7); the data side already yields the joints
-        # (EvaluatorBatch.pose_with_joints) for when the model grows the option.
-        sys.stderr.write(
-            "--evaluator-joints: the evaluator model reads a 12-d pose only; "
-            "EvaluatorConfig needs a joints option first\n"
-        )
-        return 1
+        if config.kind != "evaluator":
+            sys.stderr.write("--evaluator-joints: only for the evaluator\n")
+            return 1
+        config = config.model_copy(update={"joints": True})
     if not (args.data / "dataset.json").is_file():
         sys.stderr.write(f"--data {args.data}: no dataset.json\n")
         return 1
@@ -143,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
         workers=args.workers,
         basis=args.basis,
+        voxel_size=args.bps_voxel_size,
         resume=not args.no_resume,
     )
     try:

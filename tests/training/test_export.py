@@ -8,6 +8,7 @@ context; no graph may hold a random operator; the manifest's checksums must matc
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -286,6 +287,62 @@ def test_evaluator_on_another_basis_is_refused(store, tmp_path):
         ex.export_model(
             store["checkpoints"]["lvm"], tmp_path / "m" / "1", evaluator_checkpoint=other
         )
+
+
+def test_bps_voxel_size_travels_into_the_manifest_and_must_match(store, tmp_path):
+    lvm, evaluator = store["models"]["lvm"], store["models"]["evaluator"]
+    basis = mdl.load_checkpoint(store["checkpoints"]["lvm"]).basis
+    voxel = {"bps_voxel_size": 0.005}
+    generator = mdl.save_checkpoint(tmp_path / "g.pt", lvm, basis=basis, metadata=voxel)
+    matching = mdl.save_checkpoint(tmp_path / "e.pt", evaluator, basis=basis, metadata=voxel)
+    manifest = ex.export_model(generator, tmp_path / "v" / "1", evaluator_checkpoint=matching)
+    assert manifest["bps"]["voxel_size"] == 0.005
+    exact = mdl.save_checkpoint(tmp_path / "x.pt", evaluator, basis=basis)
+    with pytest.raises(ValueError, match="voxel size"):
+        ex.export_model(generator, tmp_path / "w" / "1", evaluator_checkpoint=exact)
+
+
+def test_an_evaluator_that_reads_the_joints_exports_and_serves(store, tmp_path):
+    """The joints option end to end: 27-wide pose graph, onnxruntime parity with the torch
+    evaluator, and the served pipeline feeding it pose + joints in the hand's order."""
+    pytest.importorskip("onnxruntime")
+    from service.runtime.model_store import ModelStore
+    from service.types import EvaluateRequest, GenerateRequest
+
+    torch.manual_seed(1)
+    bps, euler, t, joints = training_batch(64, 1)
+    config = cfg.EvaluatorConfig(size="tiny", bps_size=M, hidden=32, inner=16, joints=True)
+    evaluator = mdl.Evaluator(config)
+    rows = torch.cat([mdl.grasp_features(rep.euler_sxyz_to_matrix(euler), t), joints], dim=1)
+    labels = (torch.arange(64) % 2).float()
+    train(evaluator, lambda s: evaluator.losses(bps, rows, labels))
+    path = mdl.save_checkpoint(tmp_path / "ev27.pt", evaluator, basis=store["basis"], step=5)
+    out = tmp_path / "store" / "ffhflow-lvm" / "1"
+    manifest = ex.export_model(store["checkpoints"]["lvm"], out, evaluator_checkpoint=path)
+    assert "joints" in manifest["evaluator_input"]["pose"]
+    graph = next(g for g in manifest["graphs"].values() if "probability" in str(g))
+    assert "27" in json.dumps(graph)
+    (probability,) = session(out, "evaluator").run(
+        None, {"bps": cloud(3).numpy(), "pose": rows[:5].numpy()}
+    )
+    assert_parity(evaluator.predict(cloud(3), rows[:5]), probability)
+
+    served = ModelStore(tmp_path / "store")
+    served.load()
+    assert served.ready, served.models()
+    _, pipeline = served.get("ffhflow-lvm", None)
+    assert pipeline.evaluator_reads_joints
+    points = (0.04 * np.random.default_rng(0).standard_normal((500, 3))).astype(np.float32)
+    result = pipeline.generate(GenerateRequest(points=points, frame_id="c", top_k=4, seed=0))
+    centred = result.grasps.transformed(np.eye(4), frame_id="c")
+    scored = pipeline.evaluate(EvaluateRequest(points=points, grasps=centred))
+    np.testing.assert_allclose(
+        scored.evaluator_success_prob, result.scores.evaluator_success_prob, atol=1e-6
+    )
+    # The joints matter to it: the same poses with other joints score differently.
+    opened = dataclasses.replace(centred, joints=np.zeros_like(centred.joints))
+    other = pipeline.evaluate(EvaluateRequest(points=points, grasps=opened))
+    assert not np.allclose(other.evaluator_success_prob, scored.evaluator_success_prob)
 
 
 def test_untrained_flows_are_not_exported(tmp_path):

@@ -29,6 +29,13 @@ EXPECTED_PARAMETERS = {
     "cnf_cpu": 11_743_788,
     "cvae": 13_987_928,
     "evaluator": 10_661_657,
+    # The compact CPU sizes of the bundled models (docs/models.md "Sizes"): 128-wide
+    # extractor blocks, 4-block flows; each model directory stays well under 50 MB.
+    "lvm_compact": 6_260_668,
+    "cnf_compact": 3_935_980,
+    "cvae_compact": 3_263_576,
+    "evaluator_compact": 2_450_393,
+    "evaluator_compact_joints": 2_459_063,  # the same reading the 15 joints too
 }
 
 TINY_FLOW = cfg.FlowConfig(num_blocks=2, width=16, num_residual_blocks=1)
@@ -80,7 +87,7 @@ def vectors(euler, translations, joints, param):
 @pytest.mark.parametrize("name", sorted(EXPECTED_PARAMETERS))
 def test_config_files_load_and_have_the_documented_sizes(name):
     config = cfg.load_config(CONFIG_DIR / f"{name}.json")
-    assert config.size in ("paper", "cpu", "cpu-preview")
+    assert config.size in ("paper", "cpu", "cpu-preview", "cpu-compact")
     assert mdl.count_parameters(mdl.build_model(config)) == EXPECTED_PARAMETERS[name]
 
 

@@ -246,8 +246,13 @@ def test_cli_trains_and_refuses_bad_input(tmp_path, cache_dir, capsys):
     assert "step 4/4" in err and "it/s" in err and "ETA" in err and "validation step 2" in err
     assert load_checkpoint(out / tr.LAST).metadata["seed"] == 3
     assert run_cli(["lvm", *common, "--out", str(tmp_path / "x")]) == 1  # kind mismatch
-    assert run_cli([*argv, "--evaluator-joints"]) == 1
-    assert "12-d pose" in capsys.readouterr().err
+    joints_out = tmp_path / "joints"
+    joints_argv = ["evaluator", *common, "--out", str(joints_out), "--steps", "2"]
+    assert run_cli([*joints_argv, "--evaluator-joints"]) == 0
+    assert load_checkpoint(joints_out / tr.LAST).model.config.joints is True
+    lvm_argv = ["lvm", *common, "--out", str(tmp_path / "y"), "--evaluator-joints"]
+    assert run_cli(lvm_argv) == 1  # an lvm config: kind mismatch before anything else
+    capsys.readouterr()
     with pytest.raises(SystemExit):
         run_cli([*argv, "--steps", "0"])
 
@@ -276,3 +281,59 @@ def test_trained_checkpoint_exports_and_serves(tmp_path, cache_dir):
         GenerateRequest(points=sphere_cloud(), frame_id="camera", num_samples=20, top_k=3)
     )
     assert 1 <= len(result.grasps) <= 3
+
+
+def test_learning_rate_schedule_warms_up_then_decays_to_the_floor():
+    config = cfg.OptimizerConfig(lr=1e-3, schedule="cosine", warmup_steps=10, min_lr_ratio=0.1)
+    rates = [tr.learning_rate_at(step, config, 110) for step in range(111)]
+    assert rates[0] == pytest.approx(1e-4) and rates[9] == pytest.approx(1e-3)
+    assert all(a <= b for a, b in zip(rates[:10], rates[1:10], strict=False))
+    assert all(a >= b for a, b in zip(rates[10:], rates[11:], strict=False))
+    assert rates[60] == pytest.approx(0.55e-3) and rates[110] == pytest.approx(1e-4)
+    constant = cfg.OptimizerConfig(lr=2e-4)
+    assert {tr.learning_rate_at(step, constant, 50) for step in range(50)} == {2e-4}
+
+
+def test_scheduled_run_logs_the_schedule_and_resumes_on_it(tmp_path, cache_dir):
+    base = tiny_config("cnf")
+    optimizer = base.optimizer.model_copy(
+        update={"schedule": "cosine", "warmup_steps": 4, "grad_clip_norm": 1.0}
+    )
+    config = base.model_copy(update={"optimizer": optimizer})
+    common = dict(val_every=0, ckpt_every=100, log_every=1)
+    straight = tr.train(config, options(tmp_path / "a", cache_dir, steps=12, **common))
+    tr.train(config, options(tmp_path / "b", cache_dir, steps=5, **common))
+    tr.train(config, options(tmp_path / "b", cache_dir, steps=12, **common))
+    assert straight.step == 12
+    logged = [float(r["lr"]) for r in read_log(tmp_path / "a") if r["split"] == "train"]
+    # The lr column is read after the step: step k's row shows the rate used at step k - 1.
+    expected = [tr.learning_rate_at(s, optimizer, 12) for s in range(12)]
+    assert logged == pytest.approx(expected, rel=1e-5)  # the CSV keeps 6 digits
+    want = load_checkpoint(tmp_path / "a" / tr.LAST).model.state_dict()
+    have = load_checkpoint(tmp_path / "b" / tr.LAST).model.state_dict()
+    assert all(torch.equal(want[name], have[name]) for name in want)
+
+
+def test_a_non_finite_loss_skips_the_update(tmp_path, cache_dir, monkeypatch):
+    config = tiny_config("cnf")
+    real = tr.model_losses
+
+    def poisoned(model, dataset, index, *, step, **kwargs):
+        losses = real(model, dataset, index, step=step, **kwargs)
+        if step == 2:
+            losses["loss"] = losses["loss"] * float("nan")
+        return losses
+
+    monkeypatch.setattr(tr, "model_losses", poisoned)
+    run = tr._Run(config, options(tmp_path, cache_dir, steps=4, val_every=0))
+    for step in range(2):
+        run.train_step(step)
+    # Parameters only: the forward pass still updates batch-norm statistics (buffers).
+    before = {k: v.detach().clone() for k, v in run.model.named_parameters()}
+    run.train_step(2)
+    after = dict(run.model.named_parameters())
+    assert run.progress.skipped_steps == 1
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    run.train_step(3)
+    assert run.progress.skipped_steps == 1
+    assert all(torch.isfinite(v).all() for v in run.model.state_dict().values())

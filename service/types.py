@@ -200,6 +200,27 @@ class ModelInfo:
     epsilon: float
     max_samples: int
     error: str | None = None
+    calibration: UncertaintyCalibration | None = None
+
+
+@dataclass(frozen=True)
+class UncertaintyCalibration:
+    """The in-distribution curves a model's uncertainties are read against (manifest
+    ``uncertainty`` block; ``ffhflow calibrate``).
+
+    Attributes:
+        placeholder: True when the exporter wrote no measured curve.
+        percentiles: (P,) increasing, in [0, 100].
+        object_log_prob: (P,) Prior Flow log-likelihood at those percentiles, or empty.
+        view_log_prob: (P,) Grasp Flow log-likelihood at those percentiles, or empty.
+        ood_threshold_percentile: Objects below it are flagged out of distribution.
+    """
+
+    placeholder: bool
+    percentiles: tuple[float, ...]
+    object_log_prob: tuple[float, ...]
+    view_log_prob: tuple[float, ...]
+    ood_threshold_percentile: float
 
 
 class GraspPipelineProtocol(Protocol):

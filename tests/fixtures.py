@@ -26,6 +26,7 @@ TINY_BPS = 64
 TINY_LATENT = 6
 LVM_NAME = "ffhflow-lvm"
 CNF_NAME = "ffhflow-cnf"
+CVAE_NAME = "ffhnet-cvae"
 _SHARED: dict[str, Path] = {}
 
 
@@ -71,7 +72,8 @@ def tiny_model_store(
 
     Arguments:
         root: The model store folder (created).
-        kinds: ``"lvm"`` and/or ``"cnf"``; each is exported with the same tiny evaluator.
+        kinds: ``"lvm"``, ``"cnf"`` and/or ``"cvae"``; each is exported with the same tiny
+            evaluator.
         steps: Optimiser steps on random tensors; 0 = one gradient-free forward pass, which
             initialises the ActNorm layers (the weights stay random: timing and plumbing
             tests need no training).
@@ -121,10 +123,17 @@ def tiny_model_store(
         elif kind == "cnf":
             model = mdl.FFHFlowCNF(cfg.CNFConfig(size="tiny", extractor=extractor, flow=flow))
             name = CNF_NAME
+        elif kind == "cvae":
+            model = mdl.CVAE(cfg.CVAEConfig(size="tiny", bps_size=TINY_BPS, hidden=32, inner=16))
+            name = CVAE_NAME
         else:
             raise ValueError(f"kinds: unknown kind {kind!r}")
-        vector = rep.vector_from_pose(euler, t, joints, model.param)
-        _train(model, lambda s, m=model, v=vector: m.losses(bps, v, step=s), steps)
+        if kind == "cvae":
+            rotations = rep.euler_sxyz_to_matrix(euler)
+            _train(model, lambda s, m=model, r=rotations: m.losses(bps, r, t, joints), steps)
+        else:
+            vector = rep.vector_from_pose(euler, t, joints, model.param)
+            _train(model, lambda s, m=model, v=vector: m.losses(bps, v, step=s), steps)
         ex.export_model(
             mdl.Checkpoint(model, basis, steps, meta),
             root / name / "1",

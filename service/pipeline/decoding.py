@@ -41,6 +41,8 @@ TRANSLATION_MAX = 0.2628828995958964
 """[m]; the reference dataset's translation maximum (all axes)."""
 NUM_FREQUENCIES = 10
 """Frequencies 2^0 .. 2^9 of the positional encoding."""
+POSE_AND_JOINTS = 27
+"""Width of the evaluator input of an evaluator that reads the joints (12 + 15)."""
 POSE_DIM = 6
 """3 Euler angles + 3 translations."""
 JOINT_PAD = 1
@@ -231,10 +233,41 @@ def decode_grasps(samples: object, param: GraspParameterisation) -> GraspBatch:
     )
 
 
-def evaluator_pose(grasps: GraspBatch) -> Float32Array:
-    """(N, 12) float32 evaluator input: rotation row-major (9) then translation [m] (3).
+def nearest_rotations(matrices: Float64Array) -> Float64Array:
+    """(N, 3, 3) matrices -> the nearest proper rotations (SVD, det +1).
 
-    The evaluator sees no joints (ffhflow-method.md section 7); poses in the centroid frame.
+    The cVAE's Gram-Schmidt runs in float32 inside its graph, so its matrices are orthonormal
+    only to ~1e-7, short of :class:`GraspBatch`'s 1e-6 check after a few transforms; the
+    projection makes them exact (it moves a valid rotation by rounding error only).
+    """
+    u, _, vt = np.linalg.svd(matrices)
+    sign = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= sign[:, None]
+    return np.asarray(u @ vt, dtype=np.float64)
+
+
+def decode_cvae(
+    rotations: object, translations: object, joints: object, *, frame_id: str
+) -> GraspBatch:
+    """The cVAE graph's outputs -> a :class:`GraspBatch` in ``frame_id`` (the centroid frame),
+    rows with any non-finite value dropped, rotations projected onto SO(3)."""
+    r = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(joints, dtype=np.float64).reshape(len(r), -1)
+    keep = np.isfinite(r).all(axis=(1, 2)) & np.isfinite(t).all(axis=1) & np.isfinite(q).all(axis=1)
+    r, t, q = r[keep], t[keep], q[keep]
+    return GraspBatch(nearest_rotations(r), t, q, frame_id, JOINT_NAMES_15)
+
+
+def evaluator_pose(grasps: GraspBatch, *, with_joints: bool = False) -> Float32Array:
+    """(N, 12) float32 evaluator input: rotation row-major (9) then translation [m] (3);
+    with ``with_joints`` (N, 27): then the 15 joints [rad] in the hand's order.
+
+    The original evaluator sees no joints (ffhflow-method.md section 7); an evaluator trained
+    with ``joints`` (its graph's ``pose`` input is 27 wide) does. Poses in the centroid frame.
     """
     flat = grasps.rotations.reshape(len(grasps), 9)
-    return np.concatenate([flat, grasps.translations], axis=1).astype(np.float32)
+    parts = [flat, grasps.translations]
+    if with_joints:
+        parts.append(grasps.joints_in_order(JOINT_NAMES_15))
+    return np.concatenate(parts, axis=1).astype(np.float32)

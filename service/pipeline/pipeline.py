@@ -20,6 +20,11 @@ Stages (engineering guide 1; each a small function in its own module, timed here
    request's plane, boxes and (optionally) its own cloud (:mod:`.collision`);
 9. **transform**: centroid frame -> request frame -> optional target frame.
 
+The cVAE baseline (FFHNet, ``kind == "cvae"``) runs the same stages with its decoder in place
+of the flows (stage ``cvae``): it has no likelihood, so it is ranked by the evaluator alone
+(epsilon 1) and its ``grasp_log_likelihood``, ``view_certainty`` and object uncertainty are
+NaN ("not available"; REST sends null).
+
 ``evaluate()`` scores caller-supplied grasps. The Grasp Flow density log p(g | z) needs a
 latent, which a supplied grasp does not come with: for FFHFlow-lvm the pipeline draws
 ``evaluate_latents`` latents from the Prior Flow (fixed seed ``evaluate_seed``, so the
@@ -75,7 +80,7 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 
-SUPPORTED_KINDS = ("lvm", "cnf")
+SUPPORTED_KINDS = ("lvm", "cnf", "cvae")
 DEFAULT_MAX_SAMPLES = 1000
 DEFAULT_MAX_POINTS = 100_000
 DEFAULT_MIN_POINTS = 10
@@ -154,6 +159,22 @@ class _Generate:
     request_frame: str
     response_frame: str
     scene: SceneSpec | None
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """A request's decoded samples (centroid frame) and their log-densities.
+
+    Attributes:
+        grasps: K grasps, joints clipped to the limits when the settings say so.
+        grasp_log_prob: (K,) log p(g | z) (lvm) or log p(g | x) (cnf); NaN for the cVAE.
+        object_log_prob: (K,) what the object uncertainty averages: log p(z | x) (lvm),
+            log p(g | x) (cnf), NaN (cVAE).
+    """
+
+    grasps: GraspBatch
+    grasp_log_prob: Float64Array
+    object_log_prob: Float64Array
 
 
 def _count(value: object, field: str, low: int, high: int) -> int:
@@ -295,7 +316,11 @@ class GraspPipeline:
         self.name = name or manifest.name
         self.version = version or manifest.version
         self.kind = manifest.kind
-        self.param = manifest.parameterisation()
+        # The cVAE decodes poses directly (no flow vectors); its grasps still live in the
+        # centroid frame with the hand's joint order, which the default parameterisation names.
+        self.param = (
+            decoding.GraspParameterisation() if self.kind == "cvae" else manifest.parameterisation()
+        )
         voxel = self.settings.bps_voxel_size
         self.encoder = BpsEncoder(basis, voxel_size=voxel or manifest.bps.voxel_size)
         if self.encoder.size != manifest.bps.num_points:
@@ -307,8 +332,16 @@ class GraspPipeline:
         self.latent_dim: int | None = (
             manifest.graphs["prior_sample"].width("latent") if self.kind == "lvm" else None
         )
+        self.cvae_latent_dim: int | None = (
+            manifest.graphs["cvae_sample"].width("noise") if self.kind == "cvae" else None
+        )
         self.has_evaluator = manifest.has_evaluator
-        self.default_epsilon = float(manifest.ranking.epsilon) if self.has_evaluator else 0.0
+        self.evaluator_reads_joints = (
+            self.has_evaluator
+            and manifest.graphs["evaluator"].width("pose") == decoding.POSE_AND_JOINTS
+        )
+        self.has_likelihood = self.kind != "cvae"
+        self.default_epsilon = self._usable_epsilon(float(manifest.ranking.epsilon))
         block = manifest.uncertainty
         self.object_calibration: uncertainty.Calibration | None = None
         self.view_calibration: uncertainty.Calibration | None = None
@@ -373,15 +406,72 @@ class GraspPipeline:
     # ------------------------------------------------------------------ stages
 
     def _encode(self, points: Float64Array, timer: _Timer) -> tuple[EncodedCloud, Float32Array]:
+        """BPS-encode; the feature is empty for the cVAE, whose decoder reads the BPS itself."""
         cloud = timer.run("bps", lambda: encode_cloud(points, self.encoder))
+        if self.kind == "cvae":
+            return cloud, np.zeros((1, 0), dtype=np.float32)
         feature = timer.run("encoder", lambda: cloud_feature(self.graphs, cloud.bps))
         return cloud, feature
+
+    def _sample(
+        self, valid: _Generate, cloud: EncodedCloud, feature: Float32Array, timer: _Timer
+    ) -> _Samples:
+        """K decoded centroid-frame grasps with their log-densities (NaN for the cVAE)."""
+        noise = sampling.NoiseSource(valid.seed)
+        if self.cvae_latent_dim is not None:
+            latent_dim = self.cvae_latent_dim
+            with timer.stage("cvae"):
+                grasps = sampling.sample_cvae(
+                    self.graphs, cloud.bps, noise.prior(valid.num_samples, latent_dim)
+                )
+            with timer.stage("decode"):
+                decoded = decoding.decode_cvae(*grasps, frame_id=self.param.frame_id)
+                if len(decoded) == 0:
+                    raise GraspServiceError(f"{self.name}: the model produced no finite sample")
+                if self.settings.clip_joints:
+                    decoded = clip_joints(decoded)
+                unavailable = np.full(len(decoded), math.nan)
+                return _Samples(decoded, unavailable, unavailable)
+        flows = sampling.sample_flows(
+            self.graphs,
+            feature,
+            noise,
+            valid.num_samples,
+            latent_dim=self.latent_dim,
+            flow_dim=self.param.flow_dim,
+            timings=timer.ms,
+        )
+        with timer.stage("decode"):
+            finite = flows.finite()
+            if not finite.all():
+                flows = flows.take(finite)
+            if len(flows) == 0:
+                raise GraspServiceError(f"{self.name}: the model produced no finite sample")
+            decoded = decoding.decode_grasps(flows.grasps.astype(np.float64), self.param)
+            if self.settings.clip_joints:
+                decoded = clip_joints(decoded)
+        object_log_probs = (
+            flows.latent_log_prob if flows.latent_log_prob is not None else flows.grasp_log_prob
+        )
+        return _Samples(decoded, flows.grasp_log_prob, object_log_probs)
+
+    def _usable_epsilon(self, requested: float) -> float:
+        """The ranking weight this model can honour: 0 without an evaluator, 1 without a
+        likelihood (the cVAE: nothing else to rank by), else ``requested``."""
+        if not self.has_evaluator:
+            return 0.0
+        return requested if self.has_likelihood else 1.0
+
+    def _object(self, log_probs: Float64Array) -> uncertainty.ObjectUncertaintyEstimate:
+        if not self.has_likelihood:
+            return uncertainty.unavailable()
+        return uncertainty.object_uncertainty(log_probs, self.object_calibration)
 
     def _evaluator(self, bps: Float32Array, grasps: GraspBatch) -> Float64Array:
         """(K,) p(success) of centroid-frame grasps (NaN when the model has no evaluator)."""
         if not self.has_evaluator:
             return np.full(len(grasps), math.nan)
-        pose = decoding.evaluator_pose(grasps)
+        pose = decoding.evaluator_pose(grasps, with_joints=self.evaluator_reads_joints)
         out = self.graphs.run("evaluator", {"bps": bps, "pose": pose})["probability"]
         return out.astype(np.float64).reshape(-1)
 
@@ -404,37 +494,20 @@ class GraspPipeline:
         timer = _Timer()
         valid = self._validate_generate(request)
         cloud, feature = self._encode(valid.points, timer)
-        flows = sampling.sample_flows(
-            self.graphs,
-            feature,
-            sampling.NoiseSource(valid.seed),
-            valid.num_samples,
-            latent_dim=self.latent_dim,
-            flow_dim=self.param.flow_dim,
-            timings=timer.ms,
-        )
-        with timer.stage("decode"):
-            finite = flows.finite()
-            if not finite.all():
-                flows = flows.take(finite)
-            if len(flows) == 0:
-                raise GraspServiceError(f"{self.name}: the model produced no finite sample")
-            grasps = decoding.decode_grasps(flows.grasps.astype(np.float64), self.param)
-            if self.settings.clip_joints:
-                grasps = clip_joints(grasps)
+        samples = self._sample(valid, cloud, feature, timer)
+        grasps = samples.grasps
         probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, grasps))
         with timer.stage("rank"):
-            epsilon = valid.epsilon if self.has_evaluator else 0.0
+            epsilon = self._usable_epsilon(valid.epsilon)
             ranked = ranking.rank(
                 np.nan_to_num(probability, nan=0.0),
-                flows.grasp_log_prob,
+                np.nan_to_num(samples.grasp_log_prob, nan=0.0),
                 epsilon=epsilon,
                 k=valid.top_k,
             )
-            object_log_probs = (
-                flows.latent_log_prob if flows.latent_log_prob is not None else flows.grasp_log_prob
-            )
-            obj = uncertainty.object_uncertainty(object_log_probs, self.object_calibration)
+            if not self.has_likelihood:
+                ranked = ranking.without_likelihood(ranked)
+            obj = self._object(samples.object_log_prob)
             order = ranked.order
             best = grasps[order].transformed(cloud.T_request_centroid, frame_id=valid.request_frame)
         collision = None
@@ -488,6 +561,32 @@ class GraspPipeline:
         centred = request.grasps.transformed(
             _translation(-cloud.centroid), frame_id=self.param.frame_id
         )
+        if not self.has_likelihood:
+            log_pg: Float64Array = np.full(len(centred), math.nan)
+            obj = uncertainty.unavailable()
+        else:
+            log_pg, obj = self._densities(centred, feature, timer)
+        probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, centred))
+        collision = None
+        if request.scene is not None:
+            scene_spec = request.scene
+            with timer.stage("collision"):
+                scene = collision_scene(scene_spec, points, cloud_radius=self.settings.cloud_radius)
+                collision = check_collisions(request.grasps, scene)
+        return EvaluateResult(
+            model=self.name,
+            version=self.version,
+            evaluator_success_prob=probability,
+            grasp_log_likelihood=log_pg,
+            collision=collision,
+            object=obj,
+            timings_ms=timer.ms,
+        )
+
+    def _densities(
+        self, centred: GraspBatch, feature: Float32Array, timer: _Timer
+    ) -> tuple[Float64Array, uncertainty.ObjectUncertaintyEstimate]:
+        """Grasp Flow log-density of each centroid-frame grasp, and the object uncertainty."""
         encoded = decoding.encode_grasps(centred, self.param)
         noise = sampling.NoiseSource(self.settings.evaluate_seed)
         num, k = self.settings.evaluate_latents, len(centred)
@@ -512,23 +611,7 @@ class GraspPipeline:
                 _, object_log_probs = sampling.sample_grasps(
                     self.graphs, feature, noise.grasp(num, self.param.flow_dim)
                 )
-        obj = uncertainty.object_uncertainty(object_log_probs, self.object_calibration)
-        probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, centred))
-        collision = None
-        if request.scene is not None:
-            scene_spec = request.scene
-            with timer.stage("collision"):
-                scene = collision_scene(scene_spec, points, cloud_radius=self.settings.cloud_radius)
-                collision = check_collisions(request.grasps, scene)
-        return EvaluateResult(
-            model=self.name,
-            version=self.version,
-            evaluator_success_prob=probability,
-            grasp_log_likelihood=log_pg,
-            collision=collision,
-            object=obj,
-            timings_ms=timer.ms,
-        )
+        return log_pg, uncertainty.object_uncertainty(object_log_probs, self.object_calibration)
 
     # ------------------------------------------------------------------ warm-up
 

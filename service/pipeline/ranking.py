@@ -8,7 +8,7 @@ time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -124,3 +124,10 @@ def rank(
         score=score,
         epsilon=float(epsilon),
     )
+
+
+def without_likelihood(ranking: Ranking) -> Ranking:
+    """``ranking`` of a model with no likelihood (the cVAE): its log-densities and view
+    certainties become NaN ("not available") and the order stays the evaluator's."""
+    unavailable = np.full(len(ranking.score), np.nan)
+    return replace(ranking, grasp_log_prob=unavailable, view_certainty=unavailable)

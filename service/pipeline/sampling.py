@@ -138,6 +138,16 @@ def grasp_log_prob(
     return out["log_prob"].astype(np.float64).reshape(-1)
 
 
+def sample_cvae(
+    graphs: GraphRunner, bps: Float32Array, noise: Float32Array
+) -> tuple[Float32Array, Float32Array, Float32Array]:
+    """cVAE decoder: (1, M) BPS (broadcast) and (K, L) N(0, I) noise -> (K, 3, 3) rotations,
+    (K, 3) translations [m] and (K, 15) joints [rad], centroid frame (the ``cvae_sample``
+    graph)."""
+    out = graphs.run("cvae_sample", {"bps": bps, "noise": noise})
+    return out["rotation"], out["translation"], out["joints"]
+
+
 def sample_flows(
     graphs: GraphRunner,
     feature: Float32Array,

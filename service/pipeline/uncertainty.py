@@ -128,3 +128,14 @@ def view_percentiles(log_probs: Sequence[float], calibration: Calibration | None
     if calibration is None:
         return np.full(len(log_probs), math.nan)
     return np.array([calibration.percentile(float(v)) for v in log_probs])
+
+
+def unavailable() -> ObjectUncertaintyEstimate:
+    """The object uncertainty of a model without a likelihood (the cVAE): all NaN, never
+    out of distribution, uncalibrated."""
+    return ObjectUncertaintyEstimate(
+        prior_log_likelihood=math.nan,
+        ood_percentile=math.nan,
+        out_of_distribution=False,
+        calibrated=False,
+    )

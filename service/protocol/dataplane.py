@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import hmac
 import logging
+import math
 import re
 import threading
 import time
@@ -793,9 +794,10 @@ class DataPlane:
         timings["queue"] = call.queue_ms
         self.metrics.observe_stages(result.model, result.version, result.timings_ms)
         self.metrics.batch_size.labels(result.model, result.version).observe(request.num_samples)
-        self.metrics.object_log_likelihood.labels(result.model, result.version).observe(
-            result.object.prior_log_likelihood
-        )
+        if math.isfinite(result.object.prior_log_likelihood):  # NaN: the cVAE has none
+            self.metrics.object_log_likelihood.labels(result.model, result.version).observe(
+                result.object.prior_log_likelihood
+            )
         job_id: str | None = None
         if validation is not None:
             top = validation.top_k or len(result.grasps)

@@ -176,7 +176,9 @@ class Hand(BaseModel):
 class ObjectUncertaintyOut(BaseModel):
     """Object-level uncertainty from the Prior Flow."""
 
-    prior_log_likelihood: float = Field(description="Higher = more familiar shape.")
+    prior_log_likelihood: float | None = Field(
+        description="Higher = more familiar shape; null when the model has no likelihood (cVAE)."
+    )
     ood_percentile: float | None = Field(
         description="Among in-distribution validation objects, 0..100; null when the model "
         "carries no calibration."
@@ -196,9 +198,15 @@ class PalmPose(BaseModel):
 class Scores(BaseModel):
     """All higher-is-better."""
 
-    evaluator_success_prob: float = Field(description="Evaluator p(success), [0, 1].")
-    grasp_log_likelihood: float = Field(description="Grasp Flow log-density.")
-    view_certainty: float = Field(description="Min-max of the log-likelihood, [0, 1].")
+    evaluator_success_prob: float | None = Field(
+        description="Evaluator p(success), [0, 1]; null when the model ships no evaluator."
+    )
+    grasp_log_likelihood: float | None = Field(
+        description="Grasp Flow log-density; null when the model has no likelihood (cVAE)."
+    )
+    view_certainty: float | None = Field(
+        description="Min-max of the log-likelihood, [0, 1]; null when there is none (cVAE)."
+    )
     score: float = Field(description="eps * success_prob + (1 - eps) * view_certainty.")
 
 
@@ -283,8 +291,12 @@ class EvaluateGraspsRequest(_Wire):
 class EvaluatedScores(BaseModel):
     """Scores of a supplied grasp."""
 
-    evaluator_success_prob: float
-    grasp_log_likelihood: float
+    evaluator_success_prob: float | None = Field(
+        description="Evaluator p(success); null when the model ships no evaluator."
+    )
+    grasp_log_likelihood: float | None = Field(
+        description="Grasp Flow log-density; null when the model has no likelihood (cVAE)."
+    )
 
 
 class EvaluatedGrasp(BaseModel):
@@ -369,6 +381,22 @@ class Limits(BaseModel):
     max_grasps_evaluate: int
 
 
+class CalibrationOut(BaseModel):
+    """The in-distribution curves behind ``object.ood_percentile`` (``ffhflow calibrate``)."""
+
+    placeholder: bool = Field(description="True: no measured curve; percentiles are null.")
+    percentiles: list[float] = Field(description="Increasing, 0..100.")
+    object_log_prob: list[float] = Field(
+        description="Prior Flow log-likelihood at each percentile (validation views)."
+    )
+    view_log_prob: list[float] = Field(
+        description="Grasp Flow log-likelihood at each percentile (their samples)."
+    )
+    ood_threshold_percentile: float = Field(
+        description="Objects below this percentile are flagged out of distribution."
+    )
+
+
 class ModelOut(BaseModel):
     """One served model version."""
 
@@ -386,6 +414,7 @@ class ModelOut(BaseModel):
     scores: dict[str, str] = Field(description="Definitions of the score fields.")
     limits: Limits
     error: str | None = None
+    calibration: CalibrationOut | None = None
 
 
 class ModelList(BaseModel):

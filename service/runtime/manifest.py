@@ -283,8 +283,11 @@ class ModelManifest(_Block):
             evaluator = self.graphs["evaluator"]
             if evaluator.width("bps") != self.bps.num_points:
                 raise ValueError("graphs.evaluator.bps: width differs from bps.num_points")
-            if evaluator.width("pose") != 12:
-                raise ValueError("graphs.evaluator.pose: expected 12 values (R row-major, t)")
+            if evaluator.width("pose") not in (12, 27):
+                raise ValueError(
+                    "graphs.evaluator.pose: expected 12 values (R row-major, t) or 27 (then "
+                    "the 15 joints)"
+                )
         return self
 
     @property

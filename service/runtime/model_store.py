@@ -42,13 +42,15 @@ from service.pipeline.pipeline import (
 )
 from service.runtime.manifest import MANIFEST_FILE, ModelManifest, load_manifest
 from service.runtime.onnx_runtime import OnnxGraphs
-from service.types import GraspPipelineProtocol, ModelInfo
+from service.types import GraspPipelineProtocol, ModelInfo, UncertaintyCalibration
 
 log = logging.getLogger(__name__)
 
 VersionPolicy = Literal["latest", "all"]
 _VERSION = re.compile(r"^(0|[1-9][0-9]*)$")
 GRASP_FRAME = "palm_link"
+PREFERRED_DEFAULT = "ffhflow-lvm"
+"""The default model when the settings name none and the store holds it."""
 
 
 def sha256_bytes(content: bytes) -> str:
@@ -305,14 +307,18 @@ class ModelStore:
             else manifest.ranking.epsilon,
             max_samples=self.settings.max_samples,
             error=entry.error,
+            calibration=_calibration(manifest),
         )
 
     def default_name(self) -> str | None:
-        """The model served when a request names none."""
+        """The model served when a request names none: the setting, else FFHFlow-lvm when the
+        store holds it (the product; the baselines ship beside it), else the first name."""
         if self.default_model is not None:
             return self.default_model
         with self._lock:
             names = sorted({name for name, _ in self._entries})
+        if PREFERRED_DEFAULT in names:
+            return PREFERRED_DEFAULT
         return names[0] if names else None
 
     def get(self, name: str | None, version: str | None) -> tuple[ModelInfo, GraspPipelineProtocol]:
@@ -387,3 +393,15 @@ def verify_files(directory: Path, manifest: ModelManifest) -> dict[str, bytes]:
             )
         contents[file] = content
     return contents
+
+
+def _calibration(manifest: ModelManifest) -> UncertaintyCalibration:
+    """What ``/v1/models`` publishes of the manifest's uncertainty block."""
+    block = manifest.uncertainty
+    return UncertaintyCalibration(
+        placeholder=block.placeholder,
+        percentiles=tuple(block.percentiles),
+        object_log_prob=tuple(block.object_log_prob or ()),
+        view_log_prob=tuple(block.view_log_prob or ()),
+        ood_threshold_percentile=block.ood_threshold_percentile,
+    )

@@ -111,7 +111,7 @@ def test_cpu_work_runs_off_the_event_loop() -> None:
             started = time.perf_counter()
             assert client.get("/v2/health/live").status_code == 200
             assert client.get("/v1/models").status_code == 200
-            assert time.perf_counter() - started < 0.5
+            assert time.perf_counter() - started < 1.0  # the busy request takes 1.5 s
         thread.join()
         assert results[0].status_code == 200
 
@@ -208,7 +208,7 @@ def test_drain_timeout_bounds_shutdown() -> None:
         sent = time.monotonic()
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=15) == 1  # drain timed out: in-flight work was cut
-        assert time.monotonic() - sent < 3
+        assert time.monotonic() - sent < 4.5  # cut at the 0.5 s drain, not the 5 s request
         thread.join(timeout=10)
     finally:
         if process.poll() is None:

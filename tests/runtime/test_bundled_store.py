@@ -25,10 +25,19 @@ def store() -> ModelStore:
     return store
 
 
-def test_bundled_model_is_ready(store: ModelStore) -> None:
+def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert ("ffhflow-lvm", "1") in names
+    assert {("ffhflow-lvm", "2"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
+    assert store.default_name() == "ffhflow-lvm"
+
+
+def test_bundled_flows_are_calibrated_and_the_files_small(store: ModelStore) -> None:
+    for info in store.models():
+        if info.kind != "ffhnet-cvae":  # the cVAE has no likelihood to calibrate
+            assert info.calibration is not None and not info.calibration.placeholder, info.name
+    for path in (ROOT / "model_store").rglob("*"):
+        assert not path.is_file() or path.stat().st_size <= 50 * 2**20, path  # the store's limit
 
 
 def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:

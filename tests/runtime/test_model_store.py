@@ -47,10 +47,14 @@ def test_loads_and_serves_every_model(tiny_store):
     assert result.model == LVM_NAME and result.version == "1" and len(result.grasps) == 3
 
 
-def test_default_model_is_the_first_name_without_a_setting(tiny_store):
+def test_default_model_is_ffhflow_lvm_then_the_first_name(tiny_store, tmp_path):
     store = loaded(tiny_store, warm_up=False)
-    assert store.default_name() == CNF_NAME  # sorted: ffhflow-cnf < ffhflow-lvm
-    assert store.get(None, None)[0].name == CNF_NAME
+    assert store.default_name() == LVM_NAME  # preferred although ffhflow-cnf sorts first
+    assert store.get(None, None)[0].name == LVM_NAME
+    without_lvm = tmp_path / "store"
+    shutil.copytree(tiny_store / CNF_NAME, without_lvm / CNF_NAME)
+    assert loaded(without_lvm, warm_up=False).default_name() == CNF_NAME
+    assert loaded(tiny_store, default_model=CNF_NAME, warm_up=False).default_name() == CNF_NAME
 
 
 def test_unknown_model_and_version_are_404(tiny_store):

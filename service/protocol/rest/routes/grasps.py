@@ -276,7 +276,7 @@ def _finite_or_none(value: float) -> float | None:
 
 def _object(value: ObjectUncertainty) -> dict[str, Any]:
     return {
-        "prior_log_likelihood": float(value.prior_log_likelihood),
+        "prior_log_likelihood": _finite_or_none(value.prior_log_likelihood),
         "ood_percentile": _finite_or_none(value.ood_percentile),
         "out_of_distribution": bool(value.out_of_distribution),
     }
@@ -322,9 +322,10 @@ def encode_generate(
                     None if view.joints_20 is None else view.joints_20[i].tolist()
                 ),
                 "scores": {
-                    "evaluator_success_prob": float(scores.evaluator_success_prob[i]),
-                    "grasp_log_likelihood": float(scores.grasp_log_likelihood[i]),
-                    "view_certainty": float(scores.view_certainty[i]),
+                    # null: a score this model cannot give (no evaluator; cVAE: no likelihood).
+                    "evaluator_success_prob": _finite_or_none(scores.evaluator_success_prob[i]),
+                    "grasp_log_likelihood": _finite_or_none(scores.grasp_log_likelihood[i]),
+                    "view_certainty": _finite_or_none(scores.view_certainty[i]),
                     "score": float(scores.score[i]),
                 },
                 "collision": _collision(collision, i, view.links[i] if view.links else ()),
@@ -364,8 +365,8 @@ def encode_evaluate(
             {
                 "index": i,
                 "scores": {
-                    "evaluator_success_prob": float(result.evaluator_success_prob[i]),
-                    "grasp_log_likelihood": float(result.grasp_log_likelihood[i]),
+                    "evaluator_success_prob": _finite_or_none(result.evaluator_success_prob[i]),
+                    "grasp_log_likelihood": _finite_or_none(result.grasp_log_likelihood[i]),
                 },
                 "collision": _collision(collision, i, links),
             }

@@ -35,6 +35,7 @@ def encode_model(dataplane: DataPlane, info: ModelInfo) -> dict[str, object]:
         "scores": dict(SCORE_DEFINITIONS),
         "limits": asdict(dataplane.limits),
         "error": info.error,
+        "calibration": None if info.calibration is None else asdict(info.calibration),
     }
 
 

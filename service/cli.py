@@ -25,9 +25,17 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim-worker": ("service.sim.worker_cli", "run the PyBullet sim worker on the job queue"),
     "sim-jobs": ("service.sim.jobs_cli", "submit / inspect validation jobs"),
     "objects": ("service.data.objects_cli", "generate and list the procedural object sets"),
+    "calibrate": (
+        "service.evaluation.calibration",
+        "write a model's uncertainty percentiles (in-distribution validation views)",
+    ),
     "datagen": (
         "service.data.datagen_cli",
         "generate the training dataset: views + simulated heuristic grasps",
+    ),
+    "eval-sim": (
+        "service.evaluation.cli",
+        "the simulation benchmark: success rates, ranking ablation, uncertainty analyses",
     ),
 }
 

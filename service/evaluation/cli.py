@@ -1,0 +1,171 @@
+"""``ffhflow eval-sim``: the simulation benchmark (``docs/evaluation.md``).
+
+::
+
+    ffhflow eval-sim run --method heuristic --method ffhflow-lvm --objects similar \\
+        --objects novel [--objects-root data/objects] [--limit N] --model-store model_store \\
+        --trials 20 --workers 2 --seed 0 --out results/DIR
+    ffhflow eval-sim report RESULTS... --out docs/evaluation_assets
+    ffhflow eval-sim choose-epsilon RESULTS... --model-store model_store --model NAME
+
+``run`` resumes: objects whose file in ``OUT/objects`` was made with the same settings and
+models are skipped. Exit codes: 0 done; 1 some objects failed (re-run to retry them); 2 bad
+arguments; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from service.errors import GraspServiceError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register ``run``, ``report`` and ``choose-epsilon``."""
+    sub = parser.add_subparsers(dest="eval_command", required=True, metavar="ACTION")
+    run = sub.add_parser("run", help="run the benchmark", description="run the benchmark")
+    run.add_argument(
+        "--method",
+        action="append",
+        required=True,
+        help="heuristic or a model name in the store (repeat for several)",
+    )
+    run.add_argument(
+        "--objects",
+        action="append",
+        required=True,
+        help="similar, novel, train, ycb or a folder of objects (repeat for several)",
+    )
+    run.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    run.add_argument("--limit", type=int, default=None, help="first N objects of each set")
+    run.add_argument("--model-store", type=Path, default=Path("model_store"))
+    run.add_argument("--trials", type=int, default=20, help="trials per object (20)")
+    run.add_argument("--samples", type=int, default=100, help="grasps per method (100)")
+    run.add_argument("--top", type=int, default=20, help="collision-free grasps tried (20)")
+    run.add_argument(
+        "--label-random",
+        type=int,
+        default=4,
+        help="random candidates per trial and method simulated for the threshold analysis",
+    )
+    run.add_argument("--workers", type=int, default=2)
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--out", type=Path, required=True)
+    run.add_argument("--quiet", action="store_true", help="no progress line")
+    run.set_defaults(_action=_run)
+
+    report = sub.add_parser(
+        "report", help="tables and PNGs from results", description="tables and PNGs"
+    )
+    report.add_argument("results", nargs="+", type=Path, help="results.json files or folders")
+    report.add_argument("--out", type=Path, required=True)
+    report.set_defaults(_action=_report)
+
+    choose = sub.add_parser(
+        "choose-epsilon",
+        help="pick ε on 'similar' trials and write it to the model's manifest",
+        description="pick ε on 'similar' trials and write it to the model's manifest",
+    )
+    choose.add_argument("results", nargs="+", type=Path)
+    choose.add_argument("--model-store", type=Path, default=Path("model_store"))
+    choose.add_argument("--model", required=True)
+    choose.add_argument("--version", default=None, help="default: the latest")
+    choose.add_argument("--dry-run", action="store_true", help="print, do not write")
+    choose.set_defaults(_action=_choose)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from service.data.datagen_cli import EtaPrinter
+    from service.evaluation.objects import resolve_objects
+    from service.evaluation.report import build_report
+    from service.evaluation.runner import EvalSettings, run_benchmark
+
+    try:
+        settings = EvalSettings(
+            seed=args.seed,
+            trials=args.trials,
+            num_samples=args.samples,
+            top=args.top,
+            label_random=args.label_random,
+        )
+    except ValidationError as error:
+        first = error.errors()[0]
+        sys.stderr.write(f"ffhflow eval-sim: {first['loc'][-1]}: {first['msg']}\n")
+        return 2
+    objects = []
+    for spec in args.objects:
+        objects += resolve_objects(spec, objects_root=args.objects_root, limit=args.limit)
+    report = run_benchmark(
+        objects,
+        args.method,
+        model_store=args.model_store,
+        out_dir=args.out,
+        settings=settings,
+        workers=args.workers,
+        progress=None if args.quiet else EtaPrinter(sys.stderr),
+    )
+    build_report([report.results], args.out)
+    sys.stdout.write(
+        f"{len(report.evaluated)} objects evaluated, {len(report.skipped)} already done, "
+        f"{len(report.failed)} failed, in {report.seconds:.1f} s; "
+        f"{args.out / 'results.json'}, {args.out / 'report.md'}\n"
+    )
+    for object_id, message in report.failed.items():
+        sys.stderr.write(f"ffhflow eval-sim: {object_id} failed: {message}\n")
+    return 1 if report.failed else 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from service.evaluation.report import build_report
+    from service.evaluation.runner import load_results
+
+    results = [load_results(path) for path in args.results]
+    build_report(results, args.out)
+    sys.stdout.write(f"{args.out / 'report.md'}\n")
+    return 0
+
+
+def _choose(args: argparse.Namespace) -> int:
+    from service.evaluation.epsilon import choose_epsilon, write_epsilon
+    from service.evaluation.methods import latest_version
+    from service.evaluation.runner import load_results
+    from service.runtime.manifest import load_manifest
+
+    results = [load_results(path) for path in args.results]
+    model_dir = args.model_store / args.model
+    directory = model_dir / args.version if args.version else latest_version(model_dir)
+    current = float(load_manifest(directory).ranking.epsilon)
+    choice = choose_epsilon(results, args.model, current=current)
+    for eps, rate in sorted(choice.rates.items()):
+        marker = "  <- chosen" if eps == choice.epsilon else ""
+        sys.stdout.write(f"eps={eps:.1f}  {rate.cell()}{marker}\n")
+    if args.dry_run:
+        return 0
+    path = write_epsilon(
+        args.model_store,
+        args.model,
+        choice,
+        version=directory.name,
+        sources=[str(p) for p in args.results],
+    )
+    sys.stdout.write(f"epsilon {choice.epsilon:.1f} written to {path}\n")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch to the action; returns the exit code."""
+    try:
+        return int(args._action(args))
+    except GraspServiceError as error:
+        sys.stderr.write(f"ffhflow eval-sim: {error.message}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(
+            "\nffhflow eval-sim: interrupted; finished objects are kept, run the same command "
+            "again to resume\n"
+        )
+        return 130

@@ -1,0 +1,60 @@
+"""Edit one block of an exported ``manifest.json`` safely (ε, uncertainty calibration).
+
+``manifest.json`` is not in its own checksum list (``files`` covers the graphs and the basis),
+so editing a descriptive block keeps the checksums valid. The edited manifest is validated
+with :func:`~service.runtime.manifest.parse_manifest` and every listed file is re-verified
+before the new file replaces the old one atomically: a failed edit leaves the model as it was.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from service.errors import InvalidInput
+from service.runtime.manifest import MANIFEST_FILE, parse_manifest
+from service.runtime.model_store import numeric_versions, verify_files
+
+
+def model_version_dir(model_store: str | Path, model: str, version: str | None = None) -> Path:
+    """``model_store/model/version`` (the highest numeric version when ``version`` is None).
+
+    Raises:
+        InvalidInput: No such model or version.
+    """
+    model_dir = Path(model_store) / model
+    if version is None:
+        versions = numeric_versions(model_dir) if model_dir.is_dir() else []
+        if not versions:
+            raise InvalidInput(
+                f"model: no model {model!r} (no numeric version under {model_dir})", field="model"
+            )
+        version = versions[-1]
+    directory = model_dir / version
+    if not (directory / MANIFEST_FILE).is_file():
+        raise InvalidInput(f"model: no {MANIFEST_FILE} in {directory}", field="model")
+    return directory
+
+
+def rewrite_manifest(directory: Path, edit: Callable[[dict[str, Any]], None]) -> Path:
+    """Apply ``edit`` to the manifest's JSON in ``directory``, validate, verify, replace.
+
+    Returns:
+        The manifest's path.
+
+    Raises:
+        InvalidInput: The edited manifest does not validate.
+        ModelLoadError: A file listed in the manifest fails its checksum.
+    """
+    path = directory / MANIFEST_FILE
+    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    edit(data)
+    manifest = parse_manifest(data)
+    verify_files(directory, manifest)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    temporary.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    os.replace(temporary, path)
+    return path

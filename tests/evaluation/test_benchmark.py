@@ -1,0 +1,267 @@
+"""The benchmark end to end: a small run (2 objects x 2 trials, heuristic + tiny lvm) on a
+folder of objects, its records, determinism across worker counts, resuming, the report and
+the frames between the camera and the simulator."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+pytest.importorskip("fcl")
+pytest.importorskip("onnxruntime")
+
+from service.cli import main  # noqa: E402
+from service.errors import InvalidInput  # noqa: E402
+from service.evaluation.methods import HeuristicMethod, load_method  # noqa: E402
+from service.evaluation.objects import resolve_objects  # noqa: E402
+from service.evaluation.report import build_report, success_rate  # noqa: E402
+from service.evaluation.runner import EvalSettings, load_results, run_benchmark  # noqa: E402
+from service.evaluation.scene import build_scene, trial_seeds  # noqa: E402
+from service.geometry.render import load_object_mesh  # noqa: E402
+from service.sim.trial import TrialSettings  # noqa: E402
+from tests.fixtures import LVM_NAME  # noqa: E402
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+METHODS = ["heuristic", LVM_NAME]
+SETTINGS = EvalSettings(trials=2, label_random=2)
+
+
+def _strip(value):
+    """Records without wall-clock timings (the only non-deterministic fields)."""
+    if isinstance(value, dict):
+        return {k: _strip(v) for k, v in value.items() if k != "timing"}
+    if isinstance(value, list):
+        return [_strip(v) for v in value]
+    return value
+
+
+@pytest.fixture(scope="module")
+def small_run(tiny_store, object_folder, tmp_path_factory):
+    objects = resolve_objects(str(object_folder))
+    out = tmp_path_factory.mktemp("eval_run")
+    report = run_benchmark(
+        objects, METHODS, model_store=tiny_store, out_dir=out, settings=SETTINGS, workers=1
+    )
+    return out, report
+
+
+def test_small_run_records(small_run, object_folder):
+    out, report = small_run
+    assert not report.failed and len(report.evaluated) == 2
+    results = load_results(out)
+    assert [o["id"] for o in results["objects"]] == ["YcbFoamBrick", "YcbTennisBall"]
+    assert {o["set"] for o in results["objects"]} == {object_folder.name}
+    records = results["records"]
+    assert [(r["object"], r["trial"]) for r in records] == [
+        ("YcbFoamBrick", 0),
+        ("YcbFoamBrick", 1),
+        ("YcbTennisBall", 0),
+        ("YcbTennisBall", 1),
+    ]
+    for record in records:
+        assert record["status"] == "ok" and record["points"] >= 50
+        assert set(record["methods"]) == set(METHODS)
+        for name, entry in record["methods"].items():
+            candidates = entry["candidates"]
+            assert all(len(v) == 100 for v in candidates.values())
+            for variant in entry["variants"].values():
+                assert variant["outcome"] in (
+                    "success",
+                    "failure",
+                    "no_candidate",
+                    "no_executable",
+                )
+                assert variant["success"] == (variant["outcome"] == "success")
+                for index in variant["tried"]:
+                    assert not candidates["in_collision"][index]
+                    assert str(index) in entry["sim"]
+                if variant["executed"] is not None:
+                    assert entry["sim"][str(variant["executed"])]["label"] != "collision"
+                    assert variant["executed"] == variant["tried"][-1]
+            assert len(entry["labelled_random"]) == 2
+            if name == LVM_NAME:
+                assert "eps=0.5" in entry["variants"] and "evaluator+prior" in entry["variants"]
+                assert all(v is not None for v in candidates["prior_log_likelihood"])
+                assert all(0.0 <= v <= 1.0 for v in candidates["evaluator_prob"])
+                mean_prior = np.mean(candidates["prior_log_likelihood"])
+                assert mean_prior == pytest.approx(entry["object_log_likelihood"], rel=1e-4)
+            else:
+                assert list(entry["variants"]) == ["default"]
+                assert all(v is None for v in candidates["evaluator_prob"])
+
+
+def test_determinism_across_workers_and_resume(small_run, tiny_store, object_folder, tmp_path):
+    out, report = small_run
+    objects = resolve_objects(str(object_folder))
+    parallel = run_benchmark(
+        objects, METHODS, model_store=tiny_store, out_dir=tmp_path, settings=SETTINGS, workers=2
+    )
+    assert _strip(parallel.results["records"]) == _strip(report.results["records"])
+    assert parallel.results["objects"][0]["coverage"] == report.results["objects"][0]["coverage"]
+    again = run_benchmark(
+        objects, METHODS, model_store=tiny_store, out_dir=tmp_path, settings=SETTINGS, workers=2
+    )
+    assert again.evaluated == () and set(again.skipped) == {o.id for o in objects}
+    assert _strip(again.results["records"]) == _strip(report.results["records"])
+    other_seed = run_benchmark(
+        objects[:1],
+        ["heuristic"],
+        model_store=tiny_store,
+        out_dir=tmp_path / "seed1",
+        settings=SETTINGS.model_copy(update={"seed": 1, "trials": 1}),
+    )
+    first = report.results["records"][0]["methods"]["heuristic"]["candidates"]
+    assert other_seed.results["records"][0]["methods"]["heuristic"]["candidates"] != first
+
+
+def test_report_and_cli(small_run, tmp_path):
+    out, _ = small_run
+    assert main(["eval-sim", "report", str(out / "results.json"), "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "report.md").read_text()
+    for heading in (
+        "Success rate per set",
+        "Success rate per object",
+        "Run time",
+        f"Ranking ablation: `{LVM_NAME}`",
+        "View uncertainty",
+        "Diversity",
+    ):
+        assert heading in text
+    records = load_results(out)["records"]
+    rate = success_rate(records, "heuristic")
+    assert rate.trials == 4 and rate.cell() in text
+    assert (tmp_path / f"view_uncertainty_{LVM_NAME}.png").is_file()
+    assert build_report([load_results(out), load_results(out)], tmp_path) == text
+    # The committed results are gzipped: the same content reads back through gzip.
+    import gzip
+
+    packed = tmp_path / "results.json.gz"
+    packed.write_bytes(gzip.compress((out / "results.json").read_bytes()))
+    assert load_results(packed) == load_results(out)
+
+
+def test_cli_rejects_bad_arguments(tiny_store, object_folder, tmp_path, capsys):
+    code = main(
+        [
+            "eval-sim",
+            "run",
+            "--method",
+            "no-such-model",
+            "--objects",
+            str(object_folder),
+            "--model-store",
+            str(tiny_store),
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 2 and "no-such-model" in capsys.readouterr().err
+    with pytest.raises(InvalidInput, match="neither a split"):
+        resolve_objects(str(tmp_path / "missing"))
+
+
+def test_frames_cloud_on_mesh_and_collision_free_grasps_execute(object_folder):
+    """The observed cloud, mapped camera -> world -> object, lies on the object's mesh; and
+    grasps the pipeline's check calls collision-free mostly start collision-free in the
+    simulator (a wrong camera -> object transform puts nearly all of them in collision)."""
+    urdf = object_folder / "YcbFoamBrick" / "model.urdf"
+    scene = build_scene(
+        urdf,
+        trial_seeds(0, "YcbFoamBrick", 0),
+        trial_settings=TrialSettings(),
+        view_settings=SETTINGS.views,
+    )
+    try:
+        T_object_camera = np.linalg.inv(scene.T_world_object) @ scene.T_world_camera
+        points = scene.points_camera.astype(np.float64)
+        in_object = points @ T_object_camera[:3, :3].T + T_object_camera[:3, 3]
+        mesh = load_object_mesh(urdf)
+        _, distance, _ = mesh.nearest.on_surface(in_object[::10])
+        assert np.percentile(distance, 95) < 0.005
+        candidates = HeuristicMethod().generate(
+            scene.points_camera, scene.scene_spec(), seed=3, num_samples=100
+        )
+        free = np.flatnonzero(~candidates.in_collision)[:8]
+        assert len(free) >= 3
+        results = scene.world.run(scene.to_object(candidates.grasps)[free])
+        collided = sum(r.label == "collision" for r in results)
+        assert collided <= len(free) // 2
+    finally:
+        scene.close()
+
+
+def test_pipeline_method_prior_matches_served_object_uncertainty(tiny_store):
+    from service.types import SceneSpec
+    from tests.fixtures import sphere_cloud
+
+    method = load_method(LVM_NAME, tiny_store)
+    cloud = sphere_cloud(800)
+    scene = SceneSpec(
+        support_plane_point=np.array([0.0, 0.045, 0.6]),
+        support_plane_normal=np.array([0.0, -1.0, 0.0]),
+    )
+    candidates = method.generate(cloud, scene, seed=5, num_samples=50)
+    assert len(candidates) == 50 and candidates.grasps.frame_id == "camera"
+    assert np.all(np.isfinite(candidates.prior_log_prob))
+    assert math.isclose(
+        float(np.mean(candidates.prior_log_prob)), candidates.object_log_likelihood, rel_tol=1e-6
+    )
+    assert np.all(np.diff(candidates.score) <= 1e-12)  # best first
+    again = method.generate(cloud, scene, seed=5, num_samples=50)
+    assert np.array_equal(again.prior_log_prob, candidates.prior_log_prob)
+    assert json.dumps(candidates.in_collision.tolist())
+
+
+def test_cvae_runs_through_the_pipeline_ranked_by_the_evaluator(cvae_store):
+    from service.evaluation.variants import ranking_variants
+    from service.types import SceneSpec
+    from tests.evaluation.conftest import CVAE_NAME
+    from tests.fixtures import sphere_cloud
+
+    method = load_method(CVAE_NAME, cvae_store)
+    assert method.kind == "cvae"
+    scene = SceneSpec(
+        support_plane_point=np.array([0.0, 0.045, 0.6]),
+        support_plane_normal=np.array([0.0, -1.0, 0.0]),
+    )
+    candidates = method.generate(sphere_cloud(800), scene, seed=2, num_samples=40)
+    assert len(candidates) == 40 and candidates.epsilon == 1.0
+    assert np.all(np.diff(candidates.evaluator_prob) <= 0.0)  # ranked by the evaluator
+    assert np.all(np.isnan(candidates.grasp_log_prob)) and np.all(
+        np.isnan(candidates.prior_log_prob)
+    )
+    names = [
+        v.name
+        for v in ranking_variants(
+            kind=method.kind,
+            evaluator_prob=candidates.evaluator_prob,
+            grasp_log_prob=candidates.grasp_log_prob,
+            prior_log_prob=candidates.prior_log_prob,
+            epsilon=candidates.epsilon,
+            seed=0,
+        )
+    ]
+    assert names == ["default", "no_ranking", "evaluator"]
+
+
+def test_resolve_objects_splits_ycb_and_folders(object_folder, tmp_path):
+    from service.data.objects import generate_object_set
+
+    ycb = resolve_objects("ycb")
+    assert len(ycb) == 8 and {o.split for o in ycb} == {"novel"} and ycb[0].set == "ycb"
+    folder = resolve_objects(str(object_folder), limit=1)
+    assert [(o.id, o.split, o.family) for o in folder] == [
+        ("YcbFoamBrick", object_folder.name, "folder")
+    ]
+    root = tmp_path / "set"
+    generate_object_set(root, counts={"train": 1, "similar": 2, "novel": 1}, seed=0)
+    similar = resolve_objects("similar", objects_root=root)
+    assert [o.split for o in similar] == ["similar", "similar"] and similar[0].urdf.is_file()
+    assert len(resolve_objects(str(root))) == 4  # a folder with a manifest: all its objects
+    with pytest.raises(InvalidInput, match="manifest"):
+        resolve_objects("novel", objects_root=tmp_path / "nothing")

@@ -1,0 +1,1 @@
+"""Generated gRPC stubs of ffhflow/v1/grasp.proto (regenerate: clients/python/tools/generate_stubs.sh)."""

@@ -1,0 +1,1 @@
+"""Tests of the Python client SDK (clients/python) against real servers."""

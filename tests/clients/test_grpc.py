@@ -1,0 +1,124 @@
+"""The gRPC client against real servers: the same results and errors as REST."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+from ffhflow_client import GraspClient, RetryPolicy, Timeout
+from ffhflow_client import errors as E
+from ffhflow_client.grpc import GrpcGraspClient
+
+from tests.clients.conftest import SLOW_S
+from tests.protocol.conftest import Running
+
+MODEL = "ffhflow-lvm"
+
+
+@pytest.fixture()
+def client(real_server: Running) -> Any:
+    assert real_server.grpc_target is not None
+    with GrpcGraspClient(real_server.grpc_target) as c:
+        yield c
+
+
+def test_generate_matches_rest(
+    client: GrpcGraspClient, real_server: Running, cloud: np.ndarray
+) -> None:
+    over_grpc = client.generate(
+        cloud,
+        frame_id="camera",
+        num_samples=20,
+        top_k=4,
+        seed=11,
+        request_id="grpc-1",
+        expand_joints=True,
+    )
+    with GraspClient(real_server.http_url) as rest:
+        over_rest = rest.generate(
+            cloud, frame_id="camera", num_samples=20, top_k=4, seed=11, expand_joints=True
+        )
+    assert over_grpc.request_id == "grpc-1"
+    assert over_grpc.model == over_rest.model and over_grpc.frame_id == "camera"
+    np.testing.assert_allclose(over_grpc.matrices(), over_rest.matrices(), atol=1e-6)
+    np.testing.assert_allclose(over_grpc.scores(), over_rest.scores(), atol=1e-6)
+    assert over_grpc.hand == over_rest.hand
+    assert [g.id for g in over_grpc.grasps] == [g.id for g in over_rest.grasps]
+    assert over_grpc.grasps[0].joint_positions_20 is not None
+    assert over_grpc.object.prior_log_likelihood == pytest.approx(
+        over_rest.object.prior_log_likelihood, abs=1e-4
+    )
+    assert over_grpc.object.ood_percentile == over_rest.object.ood_percentile
+
+
+def test_evaluate_models_health(client: GrpcGraspClient, cloud: np.ndarray) -> None:
+    generated = client.generate(cloud, frame_id="camera", num_samples=10, top_k=2, seed=4)
+    evaluated = client.evaluate(cloud, generated.grasps, frame_id="camera")
+    assert [r.index for r in evaluated.results] == [0, 1]
+    models = client.list_models()
+    assert MODEL in {m.name for m in models}
+    info = client.get_model(MODEL)
+    assert info.version == "1" and "1" in info.versions and info.limits is not None
+    with pytest.raises(E.ModelNotFound):
+        client.get_model(MODEL, "99")
+    health = client.health()
+    assert health.live and health.ready
+
+
+def test_errors_carry_code_field_status_and_request_id(
+    client: GrpcGraspClient, cloud: np.ndarray
+) -> None:
+    bad = cloud[:40].copy()
+    bad[0] = np.nan
+    with pytest.raises(E.InvalidPointCloud) as nan:
+        client.generate(bad, frame_id="camera", request_id="grpc-nan")
+    error = nan.value
+    assert error.grpc_status == "INVALID_ARGUMENT" and error.status == 400
+    assert error.field == "points" and error.request_id == "grpc-nan"
+    with pytest.raises(E.ModelNotFound) as missing:
+        client.generate(cloud, frame_id="camera", model="nope")
+    assert missing.value.grpc_status == "NOT_FOUND"
+    with pytest.raises(E.PayloadTooLarge):
+        client.generate(np.zeros((100_001, 3), np.float32), frame_id="camera")
+    with pytest.raises(E.JobNotFound):
+        client.get_validation("no-such-job")
+
+
+def test_overloaded_resource_exhausted_is_retried(slow_server: Running, cloud: np.ndarray) -> None:
+    assert slow_server.grpc_target is not None
+    time.sleep(SLOW_S)
+    blocker = threading.Thread(
+        target=lambda: GraspClient(slow_server.http_url).generate(cloud, frame_id="camera")
+    )
+    blocker.start()
+    time.sleep(0.3)
+    try:
+        with GrpcGraspClient(slow_server.grpc_target, max_retries=0) as once:
+            with pytest.raises(E.Overloaded) as shed:
+                once.generate(cloud, frame_id="camera")
+            assert shed.value.grpc_status == "RESOURCE_EXHAUSTED"
+            assert shed.value.retry_after_s == 1.0
+        with GrpcGraspClient(slow_server.grpc_target) as retrying:
+            started = time.monotonic()
+            assert retrying.generate(cloud, frame_id="camera").grasps
+            assert time.monotonic() - started >= 0.5
+    finally:
+        blocker.join()
+
+
+def test_deadline_and_unreachable_server(slow_server: Running, cloud: np.ndarray) -> None:
+    assert slow_server.grpc_target is not None
+    time.sleep(SLOW_S)
+    with GrpcGraspClient(slow_server.grpc_target, timeout=Timeout(0.1, 0.1)) as client:
+        with pytest.raises(E.RequestTimeout):
+            client.generate(cloud, frame_id="camera")
+    time.sleep(SLOW_S)
+    policy = RetryPolicy(max_retries=1, initial_backoff_s=0.05)
+    with GrpcGraspClient("127.0.0.1:9", retry=policy, timeout=2.0) as nowhere:
+        with pytest.raises(E.ConnectionFailed) as failed:
+            nowhere.list_models()
+        assert failed.value.grpc_status == "UNAVAILABLE"
+        assert not nowhere.live()

@@ -8,15 +8,16 @@ STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 comma := ,
 OUT ?= out
 
-.PHONY: venv serve demo test lint format bench clean
+.PHONY: venv serve demo test lint format bench loadtest clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
 # Re-install whenever the project metadata or the pinned set changes.
-$(STAMP): pyproject.toml requirements/constraints.txt | $(PY)
+$(STAMP): pyproject.toml requirements/constraints.txt clients/python/pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -c requirements/constraints.txt -e ".[$(EXTRAS)]"
+	$(PY) -m pip install --quiet -c requirements/constraints.txt -e "clients/python[grpc,pictures]"
 	touch $@
 
 venv: $(STAMP)
@@ -53,6 +54,12 @@ bench: $(STAMP)
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0 $(PY) benchmarks/bench_trials.py
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0 $(PY) benchmarks/bench_datagen.py
 	$(PY) benchmarks/bench_pipeline.py
+
+# Open-loop load tests (loadtests/README.md): starts its own server with the default model on
+# free loopback ports, runs the standard scenarios of loadtests/budgets.toml (~2 min), prints
+# the verdict (exit 1 when a budget is missed), writes out/loadtest/report.md + a PNG, stops it.
+loadtest: $(STAMP)
+	$(PY) -m loadtests standard --model-store model_store --out $(OUT)/loadtest
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,5 @@
+"""``python -m loadtests``: see :mod:`loadtests.cli`."""
+
+from loadtests.cli import main
+
+raise SystemExit(main())

@@ -65,6 +65,9 @@ class GenerateRequest:
         model: Model name; None = the default model.
         version: Model version; None = the latest.
         expand_joints: Also return the 20-joint expansion.
+        collision_free_only: Collision-check every ranked sample against ``scene`` (required)
+            and return the best ``top_k`` of the collision-free ones, in rank order (fewer,
+            possibly none, when fewer are free). Scores stay those over all samples.
     """
 
     points: Float32Array
@@ -79,6 +82,7 @@ class GenerateRequest:
     model: str | None = None
     version: str | None = None
     expand_joints: bool = False
+    collision_free_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -137,7 +141,8 @@ class GenerateResult:
         model: Model name.
         version: Model version.
         epsilon: The epsilon used for ``scores.score``.
-        grasps: K grasps, best first, in the response frame (``grasps.frame_id``).
+        grasps: K grasps, best first, in the response frame (``grasps.frame_id``); with
+            ``collision_free_only`` only collision-free ones (K may be 0).
         scores: Their scores.
         collision: Their collision flags, or None when no scene was given.
         object: The object's uncertainty.

@@ -17,7 +17,9 @@ Stages (engineering guide 1; each a small function in its own module, timed here
 7. **rank**: min-max view certainty, fused score, stable top-k (:mod:`.ranking`), and the
    object uncertainty (:mod:`.uncertainty`);
 8. **collision** (when a scene is given): the top-k in the request frame against the
-   request's plane, boxes and (optionally) its own cloud (:mod:`.collision`);
+   request's plane, boxes and (optionally) its own cloud (:mod:`.collision`); with
+   ``collision_free_only`` every ranked sample is checked and the best ``top_k`` free ones
+   are kept (the scores stay those over all samples: only the selection changes);
 9. **transform**: centroid frame -> request frame -> optional target frame.
 
 The cVAE baseline (FFHNet, ``kind == "cvae"``) runs the same stages with its decoder in place
@@ -63,7 +65,7 @@ from service.pipeline.collision import (
     check_hand_collisions,
 )
 from service.pipeline.encoding import EncodedCloud, GraphRunner, cloud_feature, encode_cloud
-from service.typed import Float32Array, Float64Array
+from service.typed import Float32Array, Float64Array, IntArray
 from service.types import (
     CollisionFlags,
     EvaluateRequest,
@@ -159,6 +161,7 @@ class _Generate:
     request_frame: str
     response_frame: str
     scene: SceneSpec | None
+    collision_free_only: bool
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,18 @@ def _count(value: object, field: str, low: int, high: int) -> int:
     if not low <= int(value) <= high:
         raise InvalidInput(f"{field}: must lie in [{low}, {high}], got {value}", field=field)
     return int(value)
+
+
+def _collision_free_only(value: object, scene: SceneSpec | None) -> bool:
+    field = "collision_free_only"
+    if not isinstance(value, bool | np.bool_):
+        raise InvalidInput(f"{field}: must be true or false, got {value!r}", field=field)
+    if value and scene is None:
+        raise InvalidInput(
+            f"{field}: needs a scene to check the grasps against (give scene, or drop {field})",
+            field=field,
+        )
+    return bool(value)
 
 
 def _frame(value: object, field: str) -> str:
@@ -253,6 +268,21 @@ def check_collisions(grasps: GraspBatch, scene: CollisionScene) -> CollisionFlag
         grasps.as_matrices(), grasps.joints_in_order(JOINT_NAMES_15), scene, report_links=True
     )
     return CollisionFlags(in_collision=result.in_collision.copy(), contacts=result.contacts)
+
+
+def first_free(flags: CollisionFlags, k: int) -> IntArray:
+    """Positions of the first ``k`` collision-free entries of ``flags``, in order (fewer when
+    fewer are free; possibly none)."""
+    free: IntArray = np.flatnonzero(~flags.in_collision)[:k]
+    return free
+
+
+def take_flags(flags: CollisionFlags, positions: IntArray) -> CollisionFlags:
+    """The flags (and contacts) of the entries at ``positions``, in that order."""
+    return CollisionFlags(
+        in_collision=flags.in_collision[positions],
+        contacts=tuple(flags.contacts[int(i)] for i in positions),
+    )
 
 
 def clip_joints(grasps: GraspBatch) -> GraspBatch:
@@ -391,6 +421,7 @@ class GraspPipeline:
             )
         if request.scene is not None and not isinstance(request.scene, SceneSpec):
             raise InvalidInput("scene: must be a SceneSpec or None", field="scene")
+        free_only = _collision_free_only(request.collision_free_only, request.scene)
         return _Generate(
             points=points,
             num_samples=num_samples,
@@ -401,6 +432,7 @@ class GraspPipeline:
             request_frame=request_frame,
             response_frame=frame,
             scene=request.scene,
+            collision_free_only=free_only,
         )
 
     # ------------------------------------------------------------------ stages
@@ -482,7 +514,8 @@ class GraspPipeline:
 
         Non-finite samples (possible far in the tails of a flow) are dropped before ranking,
         so fewer than ``top_k`` grasps come back only when fewer than ``top_k`` samples were
-        finite. A model without an evaluator ranks by view certainty alone (``epsilon`` 0,
+        finite or, with ``collision_free_only``, collision-free (zero is an answer, not an
+        error). A model without an evaluator ranks by view certainty alone (``epsilon`` 0,
         evaluator probabilities NaN). ``expand_joints`` is the transport's job
         (:func:`service.hand.expand_15_to_20` on the returned joints).
 
@@ -499,11 +532,12 @@ class GraspPipeline:
         probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, grasps))
         with timer.stage("rank"):
             epsilon = self._usable_epsilon(valid.epsilon)
+            # The best free grasps may lie anywhere in the ranking: filtering needs all of it.
             ranked = ranking.rank(
                 np.nan_to_num(probability, nan=0.0),
                 np.nan_to_num(samples.grasp_log_prob, nan=0.0),
                 epsilon=epsilon,
-                k=valid.top_k,
+                k=len(grasps) if valid.collision_free_only else valid.top_k,
             )
             if not self.has_likelihood:
                 ranked = ranking.without_likelihood(ranked)
@@ -513,10 +547,7 @@ class GraspPipeline:
         collision = None
         if valid.scene is not None:
             with timer.stage("collision"):
-                scene = collision_scene(
-                    valid.scene, valid.points, cloud_radius=self.settings.cloud_radius
-                )
-                collision = check_collisions(best, scene)
+                order, best, collision = self._collide(valid, valid.scene, order, best)
         with timer.stage("transform"):
             target = np.eye(4) if valid.target is None else valid.target
             out = best.transformed(target, frame_id=valid.response_frame)
@@ -536,6 +567,19 @@ class GraspPipeline:
             object=obj,
             timings_ms=timer.ms,
         )
+
+    def _collide(
+        self, valid: _Generate, spec: SceneSpec, order: IntArray, best: GraspBatch
+    ) -> tuple[IntArray, GraspBatch, CollisionFlags]:
+        """Collision flags of the ranked request-frame grasps ``best`` (sample indices
+        ``order``); with ``collision_free_only`` the first ``top_k`` free grasps only, with
+        their indices and flags."""
+        scene = collision_scene(spec, valid.points, cloud_radius=self.settings.cloud_radius)
+        collision = check_collisions(best, scene)
+        if not valid.collision_free_only:
+            return order, best, collision
+        keep = first_free(collision, valid.top_k)
+        return order[keep], best[keep], take_flags(collision, keep)
 
     # ------------------------------------------------------------------ evaluate
 

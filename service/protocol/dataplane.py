@@ -726,6 +726,12 @@ class DataPlane:
             )
         if request.seed is not None and not 0 <= request.seed <= MAX_SEED:
             raise InvalidInput(f"seed: must be 0..{MAX_SEED}", field="seed")
+        if request.collision_free_only and request.scene is None:
+            raise InvalidInput(
+                "collision_free_only: needs a scene to check the grasps against (give scene, "
+                "or drop collision_free_only)",
+                field="collision_free_only",
+            )
         changes: dict[str, Any] = {}
         if request.target_from_sensor is not None:
             changes["target_from_sensor"] = check_transform(
@@ -799,7 +805,8 @@ class DataPlane:
                 result.object.prior_log_likelihood
             )
         job_id: str | None = None
-        if validation is not None:
+        # collision_free_only may leave no grasp: nothing to lift-test, so no job (not a 400)
+        if validation is not None and len(result.grasps):
             top = validation.top_k or len(result.grasps)
             status = await self._submit(validation, result.grasps[slice(0, top)], call)
             job_id = status.job_id

@@ -129,6 +129,11 @@ class GenerateGraspsRequest(_Wire):
     expand_joints: bool = Field(default=False, description="Also return the 20 joints.")
     include_matrix: bool = Field(default=False, description="Also return 4x4 palm poses.")
     downsample: bool = Field(default=False, description="Voxel-downsample above max_points.")
+    collision_free_only: bool = Field(
+        default=False,
+        description="Collision-check every ranked sample against scene (required) and return "
+        "the best top_k collision-free ones (fewer, possibly none, when fewer are free).",
+    )
     validation: ValidationOptions | None = None
 
 
@@ -151,6 +156,7 @@ class GenerateQuery(_Wire):
     expand_joints: bool | None = None
     include_matrix: bool | None = None
     downsample: bool | None = None
+    collision_free_only: bool | None = None
     scene: str | None = Field(default=None, description="A Scene object as JSON text.")
     validation: str | None = Field(default=None, description="ValidationOptions as JSON.")
 

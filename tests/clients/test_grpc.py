@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from ffhflow_client import GraspClient, RetryPolicy, Timeout
+from ffhflow_client import GraspClient, RetryPolicy, Scene, Timeout
 from ffhflow_client import errors as E
 from ffhflow_client.grpc import GrpcGraspClient
 
@@ -52,6 +52,24 @@ def test_generate_matches_rest(
         over_rest.object.prior_log_likelihood, abs=1e-4
     )
     assert over_grpc.object.ood_percentile == over_rest.object.ood_percentile
+
+
+def test_generate_collision_free_only_matches_rest(
+    client: GrpcGraspClient, real_server: Running, cloud: np.ndarray
+) -> None:
+    table = Scene(support_plane=((0.0, 0.05, 0.0), (0.0, -1.0, 0.0)), use_cloud=False)
+    options: dict[str, Any] = {"num_samples": 40, "top_k": 5, "seed": 7, "scene": table}
+    over_grpc = client.generate(cloud, frame_id="camera", collision_free_only=True, **options)
+    with GraspClient(real_server.http_url) as rest:
+        over_rest = rest.generate(cloud, frame_id="camera", collision_free_only=True, **options)
+    assert 0 < len(over_grpc) == len(over_rest) <= 5
+    assert all(g.collision is not None and not g.collision.in_collision for g in over_grpc.grasps)
+    np.testing.assert_allclose(over_grpc.matrices(), over_rest.matrices(), atol=1e-6)
+    assert [g.id for g in over_grpc.grasps] == [g.id for g in over_rest.grasps]
+    with pytest.raises(E.InvalidRequest) as missing:
+        client.generate(cloud, frame_id="camera", collision_free_only=True)
+    assert missing.value.grpc_status == "INVALID_ARGUMENT"
+    assert missing.value.field == "collision_free_only"
 
 
 def test_evaluate_models_health(client: GrpcGraspClient, cloud: np.ndarray) -> None:

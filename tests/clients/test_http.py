@@ -113,6 +113,28 @@ def test_generate_options(client: GraspClient, cloud: np.ndarray) -> None:
     assert plain.grasps[0].collision is None
 
 
+def test_generate_collision_free_only(client: GraspClient, cloud: np.ndarray) -> None:
+    # a table just below the sphere: the tiny model puts most of its samples through it
+    table = Scene(support_plane=((0.0, 0.05, 0.0), (0.0, -1.0, 0.0)), use_cloud=False)
+    options: dict[str, Any] = {"num_samples": 40, "top_k": 5, "seed": 7, "scene": table}
+    answers = [
+        client.generate(
+            cloud, frame_id="camera", collision_free_only=True, transport=transport, **options
+        )
+        for transport in ("binary", "json")
+    ]
+    for result in answers:
+        assert 0 < len(result) <= 5
+        assert [g.rank for g in result.grasps] == list(range(1, len(result) + 1))
+        assert all(g.collision is not None and not g.collision.in_collision for g in result.grasps)
+    np.testing.assert_allclose(answers[0].matrices(), answers[1].matrices(), atol=1e-6)
+    plain = client.generate(cloud, frame_id="camera", **options)
+    assert any(g.collision is not None and g.collision.in_collision for g in plain.grasps)
+    with pytest.raises(E.InvalidRequest) as missing:
+        client.generate(cloud, frame_id="camera", collision_free_only=True)
+    assert missing.value.field == "collision_free_only" and missing.value.status == 400
+
+
 def test_evaluate_scores_returned_and_array_grasps(client: GraspClient, cloud: np.ndarray) -> None:
     generated = client.generate(cloud, frame_id="camera", num_samples=10, top_k=3, seed=2)
     supplied = list(generated.grasps) + GraspInput.from_arrays(

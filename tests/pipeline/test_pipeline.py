@@ -249,6 +249,74 @@ def test_a_plane_below_everything_collides_with_nothing(lvm_pipeline, view):
     assert result.collision is not None and not result.collision.in_collision.any()
 
 
+@pytest.mark.parametrize("use_cloud", [False, True])
+def test_collision_free_only_returns_the_first_free_grasps_of_the_ranking(
+    lvm_pipeline, view, use_cloud
+):
+    # the untrained tiny model puts about half its samples through the table and nearly
+    # all of them into the cloud: more than 12 free grasps without the cloud, fewer with it
+    point, normal = view["table"]
+    scene = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=use_cloud)
+    full = lvm_pipeline.generate(request(view, scene=scene, top_k=60))
+    assert full.collision is not None
+    free = np.flatnonzero(~full.collision.in_collision)
+    # the scene must matter: some, not all, samples are free and the plain top 12 has a hit
+    assert 0 < len(free) < 60 and full.collision.in_collision[:12].any()
+    result = lvm_pipeline.generate(request(view, scene=scene, collision_free_only=True))
+    expected = free[:12]
+    assert len(result.grasps) == len(expected) <= 12
+    assert result.grasps.frame_id == "camera"
+    assert result.collision is not None and not result.collision.in_collision.any()
+    assert result.collision.contacts == ((),) * len(expected)
+    assert np.all(np.diff(result.scores.score) <= 0)
+    # scores are those over all 60 samples: only the selection changes
+    for name in ("score", "view_certainty", "grasp_log_likelihood", "evaluator_success_prob"):
+        np.testing.assert_array_equal(
+            getattr(result.scores, name), getattr(full.scores, name)[expected]
+        )
+    np.testing.assert_array_equal(result.grasps.translations, full.grasps.translations[expected])
+    np.testing.assert_array_equal(result.grasps.joints, full.grasps.joints[expected])
+    assert "collision" in result.timings_ms
+    # checked in the request frame: a target frame moves the poses, not the selection
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    moved = lvm_pipeline.generate(
+        request(
+            view,
+            scene=scene,
+            collision_free_only=True,
+            target_from_sensor=T,
+            target_frame_id="world",
+        )
+    )
+    np.testing.assert_array_equal(moved.scores.score, result.scores.score)
+    np.testing.assert_allclose(moved.grasps.translations, result.grasps.translations + T[:3, 3])
+
+
+def test_collision_free_only_may_return_fewer_or_no_grasps(lvm_pipeline, view):
+    centroid = view["points"].astype(np.float64).mean(axis=0)
+    pose = np.eye(4)
+    pose[:3, 3] = centroid
+    crate = SceneSpec(
+        boxes=(ObstacleBoxSpec("crate", np.array([1.0, 1.0, 1.0]), pose),), use_cloud=False
+    )
+    none = lvm_pipeline.generate(request(view, scene=crate, collision_free_only=True))
+    assert len(none.grasps) == 0 and none.grasps.frame_id == "camera"
+    assert none.collision is not None and none.collision.in_collision.shape == (0,)
+    assert none.scores.score.shape == (0,)
+    assert math.isfinite(none.object.prior_log_likelihood)
+    # nothing collides: the same answer as without the option
+    below = SceneSpec(
+        support_plane_point=np.array([0.0, 0.0, -5.0]),
+        support_plane_normal=np.array([0.0, 0.0, 1.0]),
+        use_cloud=False,
+    )
+    plain = lvm_pipeline.generate(request(view, scene=below))
+    free = lvm_pipeline.generate(request(view, scene=below, collision_free_only=True))
+    np.testing.assert_array_equal(free.scores.score, plain.scores.score)
+    np.testing.assert_array_equal(free.grasps.translations, plain.grasps.translations)
+
+
 def test_cnf_variant(cnf_pipeline, view):
     result = cnf_pipeline.generate(request(view))
     assert len(result.grasps) == 12 and result.grasps.frame_id == "camera"
@@ -394,6 +462,8 @@ def test_calibrated_object_uncertainty(lvm_pipeline, view):
             "scene.boxes[0]",
         ),
         ({"scene": "table"}, InvalidInput, "scene"),
+        ({"collision_free_only": True}, InvalidInput, "collision_free_only"),
+        ({"collision_free_only": "yes", "scene": SceneSpec()}, InvalidInput, "collision_free_only"),
     ],
 )
 def test_bad_requests_name_the_field(lvm_pipeline, view, changes, error, field):

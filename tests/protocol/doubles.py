@@ -120,7 +120,17 @@ class DeterministicPipeline(GraspPipelineProtocol):
         view = (log_likelihood - log_likelihood.min()) / span if span > 0 else np.ones(n)
         epsilon = self.epsilon if request.epsilon is None else request.epsilon
         score = epsilon * success + (1.0 - epsilon) * view
-        order = np.argsort(-score, kind="stable")[: request.top_k]
+        order = np.argsort(-score, kind="stable")
+        if not request.collision_free_only:
+            order = order[: request.top_k]
+        collision = _collisions(request.scene, positions[order], points)
+        if request.collision_free_only and collision is not None:
+            keep = np.flatnonzero(~collision.in_collision)[: request.top_k]
+            order = order[keep]
+            collision = CollisionFlags(
+                in_collision=collision.in_collision[keep],
+                contacts=tuple(collision.contacts[i] for i in keep),
+            )
         grasps = GraspBatch(rotations[order], positions[order], joints[order], request.frame_id)
         if request.target_from_sensor is not None:
             assert request.target_frame_id is not None
@@ -128,7 +138,6 @@ class DeterministicPipeline(GraspPipelineProtocol):
                 check_transform(request.target_from_sensor, name="T_target_from_sensor"),
                 frame_id=request.target_frame_id,
             )
-        collision = _collisions(request.scene, positions[order], points)
         elapsed = (time.perf_counter() - started) * 1000.0
         return GenerateResult(
             model=self.name,

@@ -105,6 +105,46 @@ def test_generate_options(grpc_stub: pb_grpc.GraspServiceStub, cloud: np.ndarray
         assert grasp.collision.in_collision == bool(grasp.collision.links)
 
 
+def test_collision_free_only_matches_rest(
+    http: httpx.Client, grpc_stub: pb_grpc.GraspServiceStub, cloud: np.ndarray
+) -> None:
+    reply = grpc_stub.Generate(
+        generate_request(
+            cloud,
+            num_samples=40,
+            top_k=5,
+            collision_free_only=True,
+            scene=pb.Scene(
+                support_plane=pb.SupportPlane(point=[0, 0.05, 0], normal=[0, -1, 0]),
+                use_cloud=False,
+            ),
+        )
+    )
+    table = {
+        "support_plane": {"point": [0.0, 0.05, 0.0], "normal": [0.0, -1.0, 0.0]},
+        "use_cloud": False,
+    }
+    rest = http.post(
+        "/v1/grasps/generate",
+        json={
+            "points": cloud.tolist(),
+            "frame_id": "camera_optical",
+            "seed": 7,
+            "num_samples": 40,
+            "top_k": 5,
+            "scene": table,
+            "collision_free_only": True,
+        },
+    ).json()
+    assert 0 < len(reply.grasps) == len(rest["grasps"]) <= 5
+    assert [g.rank for g in reply.grasps] == list(range(1, len(reply.grasps) + 1))
+    for mine, theirs in zip(reply.grasps, rest["grasps"], strict=True):
+        assert mine.HasField("collision") and not mine.collision.in_collision
+        assert mine.id == theirs["id"] and mine.rank == theirs["rank"]
+        assert list(mine.palm_pose.position) == theirs["palm_pose"]["position"]
+        assert mine.scores.score == theirs["scores"]["score"]
+
+
 def test_evaluate(grpc_stub: pb_grpc.GraspServiceStub, cloud: np.ndarray) -> None:
     generated = grpc_stub.Generate(generate_request(cloud, num_samples=10, top_k=3))
     grasps = [
@@ -170,6 +210,12 @@ def test_validations(grpc_stub: pb_grpc.GraspServiceStub, cloud: np.ndarray) -> 
         ),
         ({"frame_id": ""}, grpc.StatusCode.INVALID_ARGUMENT, "invalid_request", "frame_id"),
         ({"num_samples": 1001}, grpc.StatusCode.INVALID_ARGUMENT, "invalid_request", "num_samples"),
+        (
+            {"collision_free_only": True},
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "invalid_request",
+            "collision_free_only",
+        ),
         (
             {"model": pb.ModelRef(name="nope")},
             grpc.StatusCode.NOT_FOUND,

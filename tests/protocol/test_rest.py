@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import io
+import json
 from pathlib import Path
 
 import httpx
@@ -16,6 +17,11 @@ from tests.protocol.conftest import API_KEY, make_settings, start_service
 from tests.protocol.doubles import DeterministicPipeline, StaticRegistry
 
 MODEL = "ffhflow-lvm"
+TABLE = {
+    "support_plane": {"point": [0.0, 0.05, 0.0], "normal": [0.0, -1.0, 0.0]},
+    "use_cloud": False,
+}
+"""A table just below the sphere: the tiny model puts most of its samples through it."""
 
 
 def body(points: np.ndarray, **fields: object) -> dict[str, object]:
@@ -161,6 +167,79 @@ def test_scene_collision_fields(http: httpx.Client, cloud: np.ndarray) -> None:
         assert isinstance(collision["in_collision"], bool)
         assert collision["in_collision"] == bool(collision["links"])
         assert {c["link"] for c in collision["contacts"]} == set(collision["links"])
+
+
+def test_collision_free_only_over_json_and_binary(http: httpx.Client, cloud: np.ndarray) -> None:
+    full = http.post(
+        "/v1/grasps/generate", json=body(cloud, num_samples=40, top_k=40, scene=TABLE)
+    ).json()
+    free = [g for g in full["grasps"] if not g["collision"]["in_collision"]]
+    assert free and any(g["collision"]["in_collision"] for g in full["grasps"][:5])
+    response = http.post(
+        "/v1/grasps/generate",
+        json=body(cloud, num_samples=40, top_k=5, scene=TABLE, collision_free_only=True),
+    )
+    assert response.status_code == 200, response.text
+    grasps = response.json()["grasps"]
+    assert 0 < len(grasps) == min(5, len(free))
+    assert [g["rank"] for g in grasps] == list(range(1, len(grasps) + 1))
+    assert [g["id"] for g in grasps] == [f"g{i}" for i in range(1, len(grasps) + 1)]
+    assert not any(g["collision"]["in_collision"] for g in grasps)
+    assert all(g["collision"]["contacts"] == [] for g in grasps)
+    # the first free grasps of the full ranking, with the scores over all 40 samples
+    assert [g["scores"] for g in grasps] == [g["scores"] for g in free[: len(grasps)]]
+    assert [g["palm_pose"] for g in grasps] == [g["palm_pose"] for g in free[: len(grasps)]]
+    raw = http.post(
+        "/v1/grasps/generate",
+        content=cloud.astype("<f4").tobytes(),
+        params={
+            "frame_id": "camera_optical",
+            "seed": 7,
+            "num_samples": 40,
+            "top_k": 5,
+            "scene": json.dumps(TABLE),
+            "collision_free_only": "true",
+        },
+        headers={"content-type": "application/octet-stream"},
+    )
+    assert raw.status_code == 200, raw.text
+    assert [g["palm_pose"] for g in raw.json()["grasps"]] == [g["palm_pose"] for g in grasps]
+
+
+def test_collision_free_only_may_answer_no_grasp_and_no_job(
+    http: httpx.Client, cloud: np.ndarray
+) -> None:
+    crate = {"boxes": [{"name": "crate", "half_extents": [1.0, 1.0, 1.0]}], "use_cloud": False}
+    response = http.post(
+        "/v1/grasps/generate",
+        json=body(
+            cloud,
+            num_samples=10,
+            top_k=3,
+            scene=crate,
+            collision_free_only=True,
+            validation={
+                "object": {"registered_id": "YcbMustardBottle"},
+                "object_from_frame": np.eye(4).tolist(),
+            },
+        ),
+    )
+    assert response.status_code == 200, response.text
+    assert response.json()["grasps"] == [] and response.json()["validation_job_id"] is None
+
+
+def test_collision_free_only_needs_a_scene(http: httpx.Client, cloud: np.ndarray) -> None:
+    response = http.post("/v1/grasps/generate", json=body(cloud[:200], collision_free_only=True))
+    payload = assert_error(response, 400, "invalid_request", "collision_free_only")
+    assert "collision_free_only" in payload["error"]["message"]
+    assert "scene" in payload["error"]["message"]
+    raw = http.post(
+        "/v1/grasps/generate",
+        content=cloud[:200].astype("<f4").tobytes(),
+        params={"frame_id": "camera_optical", "collision_free_only": "true"},
+        headers={"content-type": "application/octet-stream"},
+    )
+    assert_error(raw, 400, "invalid_request", "collision_free_only")
 
 
 def test_evaluate_scores_supplied_grasps(http: httpx.Client, cloud: np.ndarray) -> None:

@@ -230,7 +230,8 @@ class GenerateOptions(CallOptions, total=False):
     """Keyword arguments of ``generate`` (meaning and defaults as in ``docs/api.md``).
 
     ``transport`` (REST only): ``"binary"`` (default: float32 body, fields as query
-    parameters) or ``"json"``.
+    parameters) or ``"json"``. ``collision_free_only`` (default False, needs ``scene``):
+    return only collision-free grasps, the best ``top_k`` of them (fewer, possibly none).
     """
 
     num_samples: int | None
@@ -245,6 +246,7 @@ class GenerateOptions(CallOptions, total=False):
     expand_joints: bool
     include_matrix: bool
     downsample: bool
+    collision_free_only: bool
     validation: ValidationSpec | None
     transport: Transport
 
@@ -369,6 +371,7 @@ class GenerateSpec:
     expand_joints: bool = False
     include_matrix: bool = False
     downsample: bool = False
+    collision_free_only: bool = False
     validation: ValidationSpec | None = None
 
     def scalar_fields(self) -> dict[str, Any]:
@@ -377,7 +380,7 @@ class GenerateSpec:
         for key in ("num_samples", "top_k", "epsilon", "seed", "target_frame_id"):
             if getattr(self, key) is not None:
                 fields[key] = getattr(self, key)
-        for key in ("expand_joints", "include_matrix", "downsample"):
+        for key in ("expand_joints", "include_matrix", "downsample", "collision_free_only"):
             if getattr(self, key):
                 fields[key] = True
         return fields
@@ -408,6 +411,7 @@ def build_generate(points: npt.ArrayLike, frame_id: str, options: GenerateOption
         expand_joints=bool(options.get("expand_joints", False)),
         include_matrix=bool(options.get("include_matrix", False)),
         downsample=bool(options.get("downsample", False)),
+        collision_free_only=bool(options.get("collision_free_only", False)),
         validation=options.get("validation"),
     )
 

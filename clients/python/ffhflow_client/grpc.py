@@ -450,6 +450,7 @@ class GrpcGraspClient:
             expand_joints=spec.expand_joints,
             include_matrix=spec.include_matrix,
             downsample=spec.downsample,
+            collision_free_only=spec.collision_free_only,
             model=pb.ModelRef(name=spec.model.name or "", version=spec.model.version or ""),
         )
         for key in ("num_samples", "top_k", "epsilon", "seed"):

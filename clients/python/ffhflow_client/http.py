@@ -510,7 +510,12 @@ class GraspClient:
     def generate(
         self, points: npt.ArrayLike, *, frame_id: str, **options: Unpack[GenerateOptions]
     ) -> GenerateResult:
-        """Ranked grasps for one segmented object's (N, 3) cloud [m] in ``frame_id``."""
+        """Ranked grasps for one segmented object's (N, 3) cloud [m] in ``frame_id``.
+
+        ``options`` are those of :class:`GenerateOptions`, e.g. ``top_k``, ``seed``,
+        ``scene`` and ``collision_free_only=True`` (with a ``scene``: only collision-free
+        grasps, the best ``top_k`` of them, fewer or none when fewer are free).
+        """
         return self._send(self._core.prepare_generate(points, frame_id, options))
 
     def evaluate(

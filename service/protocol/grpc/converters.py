@@ -156,6 +156,7 @@ def generate_from_proto(request: pb.GenerateRequest, limits: Limits) -> Generate
         model=request.model.name or None,
         version=request.model.version or None,
         expand_joints=request.expand_joints,
+        collision_free_only=request.collision_free_only,
     )
     validation = (
         validation_from_proto(request.validation) if request.HasField("validation") else None

@@ -213,6 +213,7 @@ def _generate_from_json(
         model=name,
         version=version,
         expand_joints=body.expand_joints,
+        collision_free_only=body.collision_free_only,
     )
     return request, body.downsample, _validation(body.validation), body.include_matrix
 
@@ -247,6 +248,7 @@ def _generate_from_query(
         model=query.model or None,
         version=query.model_version or None,
         expand_joints=bool(query.expand_joints),
+        collision_free_only=bool(query.collision_free_only),
     )
     return request, bool(query.downsample), validation, bool(query.include_matrix)
 

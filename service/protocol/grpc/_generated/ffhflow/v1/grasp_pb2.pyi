@@ -85,7 +85,7 @@ class ValidationOptions(_message.Message):
     def __init__(self, object: _Optional[_Union[ObjectRef, _Mapping]] = ..., object_from_frame: _Optional[_Iterable[float]] = ..., top_k: _Optional[int] = ..., job_id: _Optional[str] = ..., object_pose: _Optional[_Iterable[float]] = ..., timeout_s: _Optional[float] = ..., settings: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ...) -> None: ...
 
 class GenerateRequest(_message.Message):
-    __slots__ = ("request_id", "points", "frame_id", "target_from_sensor", "target_frame_id", "num_samples", "top_k", "epsilon", "seed", "scene", "model", "expand_joints", "include_matrix", "downsample", "validation")
+    __slots__ = ("request_id", "points", "frame_id", "target_from_sensor", "target_frame_id", "num_samples", "top_k", "epsilon", "seed", "scene", "model", "expand_joints", "include_matrix", "downsample", "validation", "collision_free_only")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     POINTS_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
@@ -101,6 +101,7 @@ class GenerateRequest(_message.Message):
     INCLUDE_MATRIX_FIELD_NUMBER: _ClassVar[int]
     DOWNSAMPLE_FIELD_NUMBER: _ClassVar[int]
     VALIDATION_FIELD_NUMBER: _ClassVar[int]
+    COLLISION_FREE_ONLY_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     points: bytes
     frame_id: str
@@ -116,7 +117,8 @@ class GenerateRequest(_message.Message):
     include_matrix: bool
     downsample: bool
     validation: ValidationOptions
-    def __init__(self, request_id: _Optional[str] = ..., points: _Optional[bytes] = ..., frame_id: _Optional[str] = ..., target_from_sensor: _Optional[_Iterable[float]] = ..., target_frame_id: _Optional[str] = ..., num_samples: _Optional[int] = ..., top_k: _Optional[int] = ..., epsilon: _Optional[float] = ..., seed: _Optional[int] = ..., scene: _Optional[_Union[Scene, _Mapping]] = ..., model: _Optional[_Union[ModelRef, _Mapping]] = ..., expand_joints: _Optional[bool] = ..., include_matrix: _Optional[bool] = ..., downsample: _Optional[bool] = ..., validation: _Optional[_Union[ValidationOptions, _Mapping]] = ...) -> None: ...
+    collision_free_only: bool
+    def __init__(self, request_id: _Optional[str] = ..., points: _Optional[bytes] = ..., frame_id: _Optional[str] = ..., target_from_sensor: _Optional[_Iterable[float]] = ..., target_frame_id: _Optional[str] = ..., num_samples: _Optional[int] = ..., top_k: _Optional[int] = ..., epsilon: _Optional[float] = ..., seed: _Optional[int] = ..., scene: _Optional[_Union[Scene, _Mapping]] = ..., model: _Optional[_Union[ModelRef, _Mapping]] = ..., expand_joints: _Optional[bool] = ..., include_matrix: _Optional[bool] = ..., downsample: _Optional[bool] = ..., validation: _Optional[_Union[ValidationOptions, _Mapping]] = ..., collision_free_only: _Optional[bool] = ...) -> None: ...
 
 class PalmPose(_message.Message):
     __slots__ = ("position", "quaternion_xyzw", "matrix", "frame_id")

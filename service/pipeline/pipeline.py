@@ -262,10 +262,16 @@ def collision_scene(
         raise InvalidInput(f"scene: {error.message}", field=field) from error
 
 
-def check_collisions(grasps: GraspBatch, scene: CollisionScene) -> CollisionFlags:
-    """Collision flags of ``grasps`` (in the scene's frame) with per-grasp contacts."""
+def check_collisions(
+    grasps: GraspBatch, scene: CollisionScene, *, report_links: bool = True
+) -> CollisionFlags:
+    """Collision flags of ``grasps`` (in the scene's frame) with per-grasp contacts (empty
+    for every grasp when ``report_links`` is False: the verdicts only)."""
     result = check_hand_collisions(
-        grasps.as_matrices(), grasps.joints_in_order(JOINT_NAMES_15), scene, report_links=True
+        grasps.as_matrices(),
+        grasps.joints_in_order(JOINT_NAMES_15),
+        scene,
+        report_links=report_links,
     )
     return CollisionFlags(in_collision=result.in_collision.copy(), contacts=result.contacts)
 
@@ -575,9 +581,11 @@ class GraspPipeline:
         ``order``); with ``collision_free_only`` the first ``top_k`` free grasps only, with
         their indices and flags."""
         scene = collision_scene(spec, valid.points, cloud_radius=self.settings.cloud_radius)
-        collision = check_collisions(best, scene)
         if not valid.collision_free_only:
-            return order, best, collision
+            return order, best, check_collisions(best, scene)
+        # Only free grasps come back, so no contact is ever reported: the boolean check
+        # (several times cheaper than listing every touching link of every sample) suffices.
+        collision = check_collisions(best, scene, report_links=False)
         keep = first_free(collision, valid.top_k)
         return order[keep], best[keep], take_flags(collision, keep)
 

@@ -54,6 +54,7 @@ bench: $(STAMP)
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0 $(PY) benchmarks/bench_trials.py
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0 $(PY) benchmarks/bench_datagen.py
 	$(PY) benchmarks/bench_pipeline.py
+	$(PY) benchmarks/bench_collision_free.py
 
 # Open-loop load tests (loadtests/README.md): starts its own server with the default model on
 # free loopback ports, runs the standard scenarios of loadtests/budgets.toml (~2 min), prints

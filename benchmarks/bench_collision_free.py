@@ -61,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     points=trial.points_camera, frame_id="camera", num_samples=100, top_k=20,
                     seed=i, scene=spec, collision_free_only=mode,
                 )  # fmt: skip
-                result = pipeline.generate(request)  # type: ignore[union-attr]
+                result = pipeline.generate(request)
                 if number == 0 and i < 2:
                     continue  # warm-up
                 flags = result.collision

@@ -105,6 +105,10 @@ class TrainOptions:
         voxel_size: Optional voxel reduction before BPS encoding [m] (None: exact).
         resume: Continue from ``out/last.pt`` when it exists.
         progress: Write the progress lines to stderr.
+        init_from: A model checkpoint (``best.pt``, ``step_<N>.pt``) whose weights start a
+            *new* run (a fresh optimiser, schedule and step count: a warm start, e.g. to
+            continue at a lower learning rate); its model config and BPS basis must match.
+            Ignored when the run resumes from its own ``last.pt``.
     """
 
     data: Path
@@ -124,6 +128,7 @@ class TrainOptions:
     voxel_size: float | None = None
     resume: bool = True
     progress: bool = True
+    init_from: Path | None = None
 
 
 @dataclass
@@ -498,8 +503,11 @@ class _Run:
             else None
         )
         self.progress = _Progress()
+        initialised_from = None
         if payload is not None:
             self._restore(payload)
+        elif options.init_from is not None:
+            initialised_from = self._warm_start(Path(options.init_from))
         self.model.train()
         self.metadata: dict[str, Any] = {
             "data_id": f"{Path(options.data).resolve().name}@{data_sha[:12]}",
@@ -515,6 +523,10 @@ class _Run:
             "val_examples": min(len(self.val_set), options.val_examples),
             "torch": torch.__version__,
         }
+        if payload is not None:  # a resumed warm start keeps its provenance
+            initialised_from = json.loads(payload.get("metadata", "{}")).get("init_from")
+        if initialised_from is not None:
+            self.metadata["init_from"] = initialised_from
         self.terms = loss_terms(self.model, self.train_set)
         self.log = CsvLog(
             self.out / LOG_FILE,
@@ -546,6 +558,23 @@ class _Run:
             f"resuming {self.config.kind} from {self.last_path} at step {self.progress.step}",
             self.say,
         )
+
+    def _warm_start(self, path: Path) -> dict[str, Any]:
+        """Load the weights of checkpoint ``path`` (same model config and basis) into the
+        fresh model; returns its provenance for the metadata."""
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(data, dict) or "state_dict" not in data or "config" not in data:
+            raise ValueError(f"--init-from {path}: not a model checkpoint")
+        saved = {k: v for k, v in json.loads(data["config"]).items() if k != "optimizer"}
+        ours = {k: v for k, v in config_to_dict(self.config).items() if k != "optimizer"}
+        if saved != ours:
+            raise ValueError(f"--init-from {path}: its model config differs from --config's")
+        if basis_digest(data["basis"].numpy()) != self.expected["basis_sha256"]:
+            raise ValueError(f"--init-from {path}: trained with another BPS basis")
+        self.model.load_state_dict(data["state_dict"])
+        step = int(data["step"])
+        _say(f"warm start of {self.config.kind} from {path} (its step {step})", self.say)
+        return {"path": str(path), "step": step, "metadata": json.loads(data["metadata"])}
 
     def _cache_progress(self, done: int, total: int) -> None:
         if done == total or done % 1000 < 20:

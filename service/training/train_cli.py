@@ -63,6 +63,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=_positive_int, default=None, help="torch threads")
     parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     parser.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        help="start a new run from this checkpoint's weights (fresh optimiser and schedule)",
+    )
+    parser.add_argument(
         "--val-every",
         type=_non_negative_int,
         default=1000,
@@ -143,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         val_every=args.val_every,
         ckpt_every=args.ckpt_every,
         log_every=args.log_every,
+        init_from=args.init_from,
         val_examples=args.val_examples,
         cache_dir=args.cache_dir,
         workers=args.workers,

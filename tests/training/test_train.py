@@ -207,6 +207,34 @@ def test_resume_refuses_another_config(tmp_path, cache_dir):
     assert fresh.resumed_from is None and fresh.step == 6
 
 
+def test_warm_start_takes_the_weights_not_the_optimiser_and_checks_the_model(tmp_path, cache_dir):
+    first = tr.train(tiny_config("cnf"), options(tmp_path / "first", cache_dir, steps=4))
+    source = tmp_path / "first" / tr.LAST
+    # a lower learning rate is a new run: no resume, a fresh schedule from step 0
+    warm = tr.train(
+        tiny_config("cnf", lr=1e-4),
+        options(tmp_path / "warm", cache_dir, steps=1, init_from=source),
+    )
+    assert warm.resumed_from is None and warm.step == 1
+    assert read_log(tmp_path / "warm")[0]["step"] == "1"
+    saved = json.loads(torch.load(tmp_path / "warm" / tr.LAST, weights_only=True)["metadata"])
+    assert saved["init_from"]["path"] == str(source) and saved["init_from"]["step"] == first.step
+
+    # one step at lr 1e-4 moves the parameters only a little (buffers such as BatchNorm's
+    # running statistics move more, so they are left out): the warm run stays far closer to
+    # its source than a cold run of the same length
+    def distance(path: Path) -> float:
+        a = dict(load_checkpoint(source).model.named_parameters())
+        b = dict(load_checkpoint(path).model.named_parameters())
+        return sum(float((a[k] - b[k]).abs().sum()) for k in a)
+
+    cold = tr.train(tiny_config("cnf", lr=1e-4), options(tmp_path / "cold", cache_dir, steps=1))
+    assert cold.step == 1
+    assert distance(tmp_path / "warm" / tr.LAST) < 0.2 * distance(tmp_path / "cold" / tr.LAST)
+    with pytest.raises(ValueError, match="model config differs"):
+        tr.train(tiny_config("lvm"), options(tmp_path / "other", cache_dir, init_from=source))
+
+
 def test_time_budget_checkpoints_and_stops(tmp_path, cache_dir):
     config = tiny_config("cvae")
     stopped = tr.train(config, options(tmp_path, cache_dir, steps=10_000, max_minutes=1e-9))

@@ -107,7 +107,9 @@ class TrainOptions:
         progress: Write the progress lines to stderr.
         init_from: A model checkpoint (``best.pt``, ``step_<N>.pt``) whose weights start a
             *new* run (a fresh optimiser, schedule and step count: a warm start, e.g. to
-            continue at a lower learning rate); its model config and BPS basis must match.
+            continue at a lower learning rate, with the lvm's beta ramp set to start where the
+            first run ended); its architecture (the config less ``optimizer`` and
+            ``kl_schedule``) and BPS basis must match.
             Ignored when the run resumes from its own ``last.pt``.
     """
 
@@ -565,8 +567,11 @@ class _Run:
         data = torch.load(path, map_location="cpu", weights_only=True)
         if not isinstance(data, dict) or "state_dict" not in data or "config" not in data:
             raise ValueError(f"--init-from {path}: not a model checkpoint")
-        saved = {k: v for k, v in json.loads(data["config"]).items() if k != "optimizer"}
-        ours = {k: v for k, v in config_to_dict(self.config).items() if k != "optimizer"}
+        # The architecture must match; how it is trained (optimiser, the lvm's beta ramp) may
+        # change: that is the point of a warm start.
+        training_only = {"optimizer", "kl_schedule"}
+        saved = {k: v for k, v in json.loads(data["config"]).items() if k not in training_only}
+        ours = {k: v for k, v in config_to_dict(self.config).items() if k not in training_only}
         if saved != ours:
             raise ValueError(f"--init-from {path}: its model config differs from --config's")
         if basis_digest(data["basis"].numpy()) != self.expected["basis_sha256"]:

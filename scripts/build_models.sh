@@ -2,7 +2,8 @@
 # Rebuild the bundled models from nothing (docs/models.md "The bundled models"):
 # object set -> dataset -> five trainings in parallel (one thread each) -> export ->
 # calibration. Every step is seeded and resumable: re-run the script after an interruption.
-# Measured on the 2-core development machine: datagen ~45 min, training ~50 min.
+# Measured on the 2-core development machine: datagen 47-63 min, training ~50 min for
+# cnf / cVAE / evaluators at once, then the lvm's two stages ~25 + ~25 min.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin}
@@ -17,11 +18,10 @@ $PY/ffhflow datagen --objects "$DATA/objects" --out "$DATA/dataset" --splits tra
 
 common=(--data "$DATA/dataset" --threads 1 --bps-voxel-size $VOXEL --max-minutes "$MINUTES")
 # The first run builds the shared BPS cache; the others start once it exists.
-$PY/ffhflow train lvm --config configs/models/lvm_compact.json --out "$RUNS/lvm" \
-  "${common[@]}" --steps 8000 --workers 2 > "$RUNS.lvm.log" 2>&1 &
-until grep -q "train lvm" "$RUNS.lvm.log" 2>/dev/null; do sleep 5; done
+# cnf and cVAE: the five-at-once build of 2026-12-17 (one thread each beside the others).
 $PY/ffhflow train cnf --config configs/models/cnf_compact.json --out "$RUNS/cnf" \
-  "${common[@]}" --steps 15000 > "$RUNS.cnf.log" 2>&1 &
+  "${common[@]}" --steps 15000 --workers 2 > "$RUNS.cnf.log" 2>&1 &
+until grep -q "train cnf" "$RUNS.cnf.log" 2>/dev/null; do sleep 5; done
 $PY/ffhflow train cvae --config configs/models/cvae_compact.json --out "$RUNS/cvae" \
   "${common[@]}" --steps 15000 > "$RUNS.cvae.log" 2>&1 &
 $PY/ffhflow train evaluator --config configs/models/evaluator_compact.json \
@@ -30,4 +30,26 @@ $PY/ffhflow train evaluator --config configs/models/evaluator_compact.json \
 $PY/ffhflow train evaluator --config configs/models/evaluator_compact_joints.json \
   --out "$RUNS/evaluator_joints" "${common[@]}" --batch-size 2048 --steps 1500 --val-every 100 \
   > "$RUNS.evaluator_joints.log" 2>&1 &
+# The shipped lvm (ffhflow-lvm/3) in two stages. Stage 1: lr 1e-4 over a 30,000-step cosine,
+# batch 128; its validation NLL is best at step 4,000 and spikes after (the learning rate
+# stays high), so it is stopped by time (it had reached step 6,393) and only best.pt is kept.
+# Stage 2: a warm start from that best.pt at lr 5e-5, beta fixed at its final 0.1, 8,000
+# steps of cosine decay.
+$PY/ffhflow train lvm --config configs/models/lvm_compact.json --out "$RUNS/lvm" \
+  --data "$DATA/dataset" --threads 1 --bps-voxel-size $VOXEL --steps 30000 --batch-size 128 \
+  --ckpt-every 1000 --max-minutes 25 > "$RUNS.lvm.log" 2>&1
+$PY/ffhflow train lvm --config configs/models/lvm_compact_finetune.json --out "$RUNS/lvm_ft" \
+  --data "$DATA/dataset" --threads 2 --bps-voxel-size $VOXEL --ckpt-every 500 \
+  --init-from "$RUNS/lvm/best.pt" > "$RUNS.lvm_ft.log" 2>&1
 wait
+
+# Export (evaluator inside each model), then the object-uncertainty calibration.
+$PY/ffhflow export "$RUNS/lvm_ft/best.pt" --to model_store/ffhflow-lvm/3 \
+  --evaluator "$RUNS/evaluator/best.pt" --epsilon 1.0
+$PY/ffhflow export "$RUNS/cnf/best.pt" --to model_store/ffhflow-cnf/1 \
+  --evaluator "$RUNS/evaluator/best.pt" --epsilon 0.8
+$PY/ffhflow export "$RUNS/cvae/best.pt" --to model_store/ffhnet-cvae/1 \
+  --evaluator "$RUNS/evaluator/best.pt"
+$PY/ffhflow calibrate --model ffhflow-lvm --data "$DATA/dataset"
+$PY/ffhflow calibrate --model ffhflow-cnf --data "$DATA/dataset"
+# ε: `ffhflow eval-sim choose-epsilon` on a benchmark run (docs/evaluation.md).

@@ -101,8 +101,8 @@ def case_and_flow(request):
 
 
 def test_there_is_a_case_per_config_flow():
-    # lvm_{cpu,cpu_preview,paper,compact} x 2 flows + cnf_{cpu,paper,compact}
-    assert len(CONFIG_CASES) == 11
+    # lvm_{cpu,cpu_preview,paper,compact,compact_finetune} x 2 flows + cnf_{cpu,paper,compact}
+    assert len(CONFIG_CASES) == 13
 
 
 def test_invertibility(case_and_flow):

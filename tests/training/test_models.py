@@ -32,6 +32,7 @@ EXPECTED_PARAMETERS = {
     # The compact CPU sizes of the bundled models (docs/models.md "Sizes"): 128-wide
     # extractor blocks, 4-block flows; each model directory stays well under 50 MB.
     "lvm_compact": 6_260_668,
+    "lvm_compact_finetune": 6_260_668,  # lvm_compact's second stage (warm start): same model
     "cnf_compact": 3_935_980,
     "cvae_compact": 3_263_576,
     "evaluator_compact": 2_450_393,

@@ -226,7 +226,7 @@ def test_warm_start_takes_the_weights_not_the_optimiser_and_checks_the_model(tmp
     def distance(path: Path) -> float:
         a = dict(load_checkpoint(source).model.named_parameters())
         b = dict(load_checkpoint(path).model.named_parameters())
-        return sum(float((a[k] - b[k]).abs().sum()) for k in a)
+        return sum(float((a[k] - b[k]).detach().abs().sum()) for k in a)
 
     cold = tr.train(tiny_config("cnf", lr=1e-4), options(tmp_path / "cold", cache_dir, steps=1))
     assert cold.step == 1

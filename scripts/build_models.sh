@@ -30,18 +30,19 @@ $PY/ffhflow train evaluator --config configs/models/evaluator_compact.json \
 $PY/ffhflow train evaluator --config configs/models/evaluator_compact_joints.json \
   --out "$RUNS/evaluator_joints" "${common[@]}" --batch-size 2048 --steps 1500 --val-every 100 \
   > "$RUNS.evaluator_joints.log" 2>&1 &
-# The shipped lvm (ffhflow-lvm/3) in two stages. Stage 1: lr 1e-4 over a 30,000-step cosine,
-# batch 128; its validation NLL is best at step 4,000 and spikes after (the learning rate
-# stays high), so it is stopped by time (it had reached step 6,393) and only best.pt is kept.
-# Stage 2: a warm start from that best.pt at lr 5e-5, beta fixed at its final 0.1, 8,000
-# steps of cosine decay.
+wait
+# The shipped lvm (ffhflow-lvm/3), after the others (it trained beside the evaluator only,
+# so its 25-minute stage 1 gets past step 4,000), in two stages. Stage 1: lr 1e-4 over a
+# 30,000-step cosine, batch 128; its validation NLL is best at step 4,000 and spikes after
+# (the learning rate stays high), so it is stopped by time (it had reached step 6,393) and
+# only best.pt is kept. Stage 2: a warm start from that best.pt at lr 5e-5, beta fixed at
+# its final 0.1, 8,000 steps of cosine decay.
 $PY/ffhflow train lvm --config configs/models/lvm_compact.json --out "$RUNS/lvm" \
   --data "$DATA/dataset" --threads 1 --bps-voxel-size $VOXEL --steps 30000 --batch-size 128 \
   --ckpt-every 1000 --max-minutes 25 > "$RUNS.lvm.log" 2>&1
 $PY/ffhflow train lvm --config configs/models/lvm_compact_finetune.json --out "$RUNS/lvm_ft" \
   --data "$DATA/dataset" --threads 2 --bps-voxel-size $VOXEL --ckpt-every 500 \
   --init-from "$RUNS/lvm/best.pt" > "$RUNS.lvm_ft.log" 2>&1
-wait
 
 # Export (evaluator inside each model), then the object-uncertainty calibration.
 $PY/ffhflow export "$RUNS/lvm_ft/best.pt" --to model_store/ffhflow-lvm/3 \

@@ -65,6 +65,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from service.data.heuristic import HeuristicSettings, sample_heuristic_grasps
+from service.data.model_sampler import ModelSamplerSettings
 from service.data.objects import SPLITS, Manifest, ObjectSpec, load_manifest, object_path
 from service.errors import GraspServiceError, InvalidInput
 from service.geometry.camera import (
@@ -209,6 +210,11 @@ class DatagenSettings(BaseModel):
     (:func:`sampler_settings`): fewer than ``grasps`` grasps per object may be stored. False
     here so that a ``dataset.json`` from before the field reads as what made it;
     :func:`make_settings` and the CLI default to True."""
+    sampler: ModelSamplerSettings | None = None
+    """None: the heuristic samples the grasps. Else a served model samples
+    ``sampler.samples_per_view`` grasps on every view and its collision-free ones are
+    simulated (:mod:`service.data.model_sampler`); ``grasps``, ``heuristic`` and
+    ``reject_collisions`` are then unused."""
 
     def digest(self) -> str:
         """sha256 over the generator and schema versions and every setting.
@@ -216,7 +222,10 @@ class DatagenSettings(BaseModel):
         ``reject_collisions=False`` is left out of the hashed settings, so datasets made
         before the field existed keep their digest (and resume with it off).
         """
-        exclude = None if self.reject_collisions else {"reject_collisions"}
+        exclude: dict[str, Any] = {} if self.reject_collisions else {"reject_collisions": True}
+        # The same for ``sampler=None`` (heuristic datasets keep their digest); a model's
+        # location on disk is not part of what it makes.
+        exclude["sampler"] = True if self.sampler is None else {"model_dir"}
         payload = {
             "schema_version": SCHEMA_VERSION,
             "generator_version": GENERATOR_VERSION,
@@ -233,6 +242,7 @@ def make_settings(
     max_points: int = 0,
     voxel_size_m: float = 0.0,
     reject_collisions: bool = True,
+    sampler: ModelSamplerSettings | None = None,
 ) -> DatagenSettings:
     """Validated settings from the command-line knobs (the rest at their defaults).
 
@@ -247,6 +257,7 @@ def make_settings(
             grasps=grasps,
             views=view_settings,
             reject_collisions=bool(reject_collisions),
+            sampler=sampler,
         )
     except ValidationError as error:
         location = error.errors()[0]["loc"]
@@ -747,14 +758,23 @@ def prepare_object(
     views = render_views(task.urdf, T_world_object, settings.views, seeds)
     for k, view in enumerate(views):
         write_view(task.folder / view_file(k), view)
-    sampler = sampler_settings(settings, T_world_object)
     note = None
-    try:
-        grasps = sample_object_grasps(views, settings.grasps, sampler, seeds.grasps)
-    except InvalidInput as error:
-        if not (sampler.reject_collisions and error.field == "settings"):
-            raise
-        grasps, note = _no_grasps(), f"no collision-free grasp: {error.message}"
+    if settings.sampler is not None:
+        from service.data.model_sampler import sample_model_grasps
+
+        grasps = sample_model_grasps(views, settings.sampler, seeds.grasps)
+        requested = len(views) * settings.sampler.samples_per_view
+        if not len(grasps):
+            note = f"no collision-free sample of {settings.sampler.model}"
+    else:
+        sampler = sampler_settings(settings, T_world_object)
+        requested = settings.grasps
+        try:
+            grasps = sample_object_grasps(views, settings.grasps, sampler, seeds.grasps)
+        except InvalidInput as error:
+            if not (sampler.reject_collisions and error.field == "settings"):
+                raise
+            grasps, note = _no_grasps(), f"no collision-free grasp: {error.message}"
     return PreparedObject(
         task=task,
         views=tuple(views),
@@ -762,7 +782,7 @@ def prepare_object(
         T_world_object=np.asarray(T_world_object, dtype=np.float64),
         T_world_object_requested=requested_pose(),
         seconds=time.perf_counter() - started,
-        requested_grasps=settings.grasps,
+        requested_grasps=requested,
         sampler_note=note,
     )
 

@@ -4,6 +4,11 @@
                     [--views K] [--grasps M] [--seed S] [--workers N] [--limit N]
                     [--max-points N] [--voxel M] [--no-reject-collisions]
                     [--queue URL [--queue-name NAME]]
+                    [--sampler-model NAME [--model-store DIR] [--samples-per-view N]]
+
+With ``--sampler-model`` the grasps come from a served model instead of the heuristic (its
+collision-free samples on every view, simulated and labelled the same way: on-policy data
+for the evaluator; ``--grasps`` and ``--reject-collisions`` are then unused).
 
 Re-running the same command resumes: complete objects are skipped. A progress bar with an
 ETA goes to stderr, the summary (counts per split, family and label) to stdout; it is also
@@ -95,6 +100,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="queue name (default ffhflow_sim)",
     )
+    parser.add_argument(
+        "--sampler-model",
+        default=None,
+        metavar="NAME",
+        help="sample the grasps with this model of --model-store (NAME: its latest version, "
+        "or NAME@VERSION) instead of the heuristic",
+    )
+    parser.add_argument(
+        "--model-store",
+        type=Path,
+        default=Path("model_store"),
+        metavar="DIR",
+        help="model store of --sampler-model (default model_store)",
+    )
+    parser.add_argument(
+        "--samples-per-view",
+        type=int,
+        default=100,
+        metavar="N",
+        help="with --sampler-model: samples per view, collision-free ones simulated (default 100)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -163,6 +189,13 @@ def run(args: argparse.Namespace) -> int:
     )
 
     try:
+        sampler = None
+        if args.sampler_model is not None:
+            from service.data.model_sampler import model_sampler_settings
+
+            sampler = model_sampler_settings(
+                args.model_store, args.sampler_model, samples_per_view=args.samples_per_view
+            )
         settings = make_settings(
             seed=args.seed,
             views=args.views,
@@ -170,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
             max_points=args.max_points,
             voxel_size_m=args.voxel,
             reject_collisions=args.reject_collisions,
+            sampler=sampler,
         )
         queue = None if args.queue is None else QueueOptions(url=args.queue, name=args.queue_name)
         report = generate_dataset(

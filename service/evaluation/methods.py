@@ -273,15 +273,44 @@ def latest_version(model_dir: Path) -> Path:
     return model_dir / versions[-1]
 
 
+def split_method(name: str) -> tuple[str, str | None]:
+    """``"ffhflow-lvm@3"`` -> ``("ffhflow-lvm", "3")``; ``"ffhflow-lvm"`` -> (name, None)."""
+    model, sep, version = name.partition("@")
+    if sep and not (model and version):
+        raise InvalidInput(f"method: {name!r} is not NAME or NAME@VERSION", field="method")
+    return model, version if sep else None
+
+
+def method_directory(name: str, model_store: str | Path) -> Path:
+    """The version folder of method ``name``: ``NAME`` is the latest version in the store,
+    ``NAME@VERSION`` that version (so two versions of one model can run side by side).
+
+    Raises:
+        InvalidInput: No such model or version (``field="method"``).
+    """
+    model, version = split_method(name)
+    model_dir = Path(model_store) / model
+    if version is None:
+        return latest_version(model_dir)
+    directory = model_dir / version
+    if not (directory / "manifest.json").is_file():
+        raise InvalidInput(
+            f"method: no version {version!r} of {model!r} (no {directory}/manifest.json)",
+            field="method",
+        )
+    return directory
+
+
 def load_method(name: str, model_store: str | Path, *, epsilon: float | None = None) -> GraspMethod:
-    """The method called ``name``: ``heuristic`` or a model in ``model_store`` (latest version).
+    """The method called ``name``: ``heuristic`` or a model in ``model_store``
+    (:func:`method_directory`: the latest version, or ``NAME@VERSION``).
 
     Raises:
         InvalidInput: Unknown model, or one that fails to load (the store's error message).
     """
     if name == HEURISTIC:
         return HeuristicMethod()
-    directory = latest_version(Path(model_store) / name)
+    directory = method_directory(name, model_store)
     manifest = load_manifest(directory)
     if manifest.kind not in SUPPORTED_KINDS:
         raise InvalidInput(
@@ -289,7 +318,19 @@ def load_method(name: str, model_store: str | Path, *, epsilon: float | None = N
             f"(it serves {list(SUPPORTED_KINDS)})",
             field="method",
         )
-    store = _OneModelStore(model_store, name)
+    return PipelineMethod(name, load_pipeline(directory), directory, epsilon=epsilon)
+
+
+def load_pipeline(directory: Path) -> GraspPipeline:
+    """The pipeline of one model version folder ``<store>/<name>/<version>``, loaded by the
+    model store (checksums, single-threaded onnxruntime sessions, warm-up).
+
+    Raises:
+        InvalidInput: The store's error message when it fails to load (``field="method"``).
+    """
+    directory = Path(directory)
+    name = directory.parent.name
+    store = _OneModelStore(directory.parent.parent, name)
     store.load()
     try:
         _, pipeline = store.get(name, directory.name)
@@ -297,7 +338,7 @@ def load_method(name: str, model_store: str | Path, *, epsilon: float | None = N
         raise InvalidInput(f"method {name!r}: {error.message}", field="method") from error
     if not isinstance(pipeline, GraspPipeline):  # pragma: no cover - the store builds these
         raise InvalidInput(f"method {name!r}: not a GraspPipeline", field="method")
-    return PipelineMethod(name, pipeline, directory, epsilon=epsilon)
+    return pipeline
 
 
 class _OneModelStore(ModelStore):

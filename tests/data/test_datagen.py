@@ -42,7 +42,6 @@ from service.data.datagen import (
     write_grasps,
     write_view,
 )
-from service.data.objects import generate_object_set
 from service.errors import InvalidInput
 from service.geometry.camera import CameraIntrinsics, look_at
 from service.geometry.clouds import centre_cloud
@@ -83,13 +82,6 @@ def assert_same_arrays(a: Path, b: Path) -> None:
         assert content.keys() == second[name].keys()
         for key, value in content.items():
             np.testing.assert_array_equal(value, second[name][key], err_msg=f"{name}:{key}")
-
-
-@pytest.fixture(scope="module")
-def objects(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("objects")
-    generate_object_set(folder, counts={"train": 2, "similar": 1, "novel": 0}, seed=0)
-    return folder
 
 
 @pytest.fixture(scope="module")

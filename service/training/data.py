@@ -251,31 +251,72 @@ class GraspTable:
     joint_names: tuple[str, ...]
 
 
+def check_extra_grasps(root: str | os.PathLike[str], extra: Sequence[Path]) -> None:
+    """Refuse extra grasp datasets made from another object set than ``root``'s.
+
+    Grasps are stored in the object frame, so another dataset's grasps of the same object id
+    pair with ``root``'s views only when both come from the same ``manifest.json``.
+
+    Raises:
+        ValueError: A dataset without ``dataset.json`` or with another object set.
+    """
+    from service.data.datagen import DATASET_FILE, load_dataset
+
+    expected = load_dataset(root).manifest.digest
+    for path in extra:
+        if not (Path(path) / DATASET_FILE).is_file():
+            raise ValueError(f"--extra-grasps {path}: no dataset.json")
+        found = load_dataset(path).manifest.digest
+        if found != expected:
+            raise ValueError(
+                f"--extra-grasps {path}: made from another object set (manifest "
+                f"{found[:12]}, {root} has {expected[:12]})"
+            )
+
+
+def _complete_ids(root: Path) -> set[str]:
+    from service.data.datagen import load_dataset
+
+    return {obj.id for obj in load_dataset(root).objects}
+
+
 def load_grasp_table(
     root: str | os.PathLike[str],
     object_ids: Sequence[str],
     *,
     joint_names: Sequence[str] = JOINT_NAMES_15,
+    extra: Sequence[Path] = (),
 ) -> GraspTable:
-    """Read the ``grasps.npz`` of ``object_ids`` (each once), keeping executed grasps only."""
+    """Read the ``grasps.npz`` of ``object_ids`` (each once), keeping executed grasps only.
+
+    ``extra``: further datasets of the same object set (:func:`check_extra_grasps`) whose
+    executed grasps of these objects are appended to ``root``'s (e.g. on-policy grasps
+    sampled by a model, docs/data.md); objects they lack contribute nothing from them.
+    """
     poses: list[Float64Array] = []
     joints: list[Float64Array] = []
     success: list[np.ndarray] = []
     positives: dict[str, IntArray] = {}
     failures: dict[str, IntArray] = {}
+    extra_ids = [(Path(path), _complete_ids(Path(path))) for path in extra]
     count = 0
     for object_id in dict.fromkeys(object_ids):
-        grasps = load_object_grasps(root, object_id)
-        label = np.asarray(grasps.label)
-        keep = np.flatnonzero((label == SUCCESS) | (label == FAILURE))
-        kept = grasps.grasps[keep]
-        poses.append(kept.as_matrices())
-        joints.append(kept.joints_in_order(joint_names))
-        is_success = label[keep] == SUCCESS
+        sources = [root, *(path for path, ids in extra_ids if object_id in ids)]
+        start = count
+        is_success_parts = []
+        for source in sources:
+            grasps = load_object_grasps(source, object_id)
+            label = np.asarray(grasps.label)
+            keep = np.flatnonzero((label == SUCCESS) | (label == FAILURE))
+            kept = grasps.grasps[keep]
+            poses.append(kept.as_matrices())
+            joints.append(kept.joints_in_order(joint_names))
+            is_success_parts.append(label[keep] == SUCCESS)
+            count += len(keep)
+        is_success = np.concatenate(is_success_parts)
         success.append(is_success)
-        positives[object_id] = count + np.flatnonzero(is_success)
-        failures[object_id] = count + np.flatnonzero(~is_success)
-        count += len(keep)
+        positives[object_id] = start + np.flatnonzero(is_success)
+        failures[object_id] = start + np.flatnonzero(~is_success)
     return GraspTable(
         T_object_palm=np.concatenate(poses) if poses else np.zeros((0, 4, 4)),
         joints=np.concatenate(joints) if joints else np.zeros((0, len(joint_names))),

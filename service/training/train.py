@@ -29,7 +29,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -51,6 +51,7 @@ from service.training.data import (
     GraspDataset,
     basis_digest,
     build_bps_cache,
+    check_extra_grasps,
     dataset_digest,
     load_grasp_table,
 )
@@ -111,6 +112,10 @@ class TrainOptions:
             first run ended); its architecture (the config less ``optimizer`` and
             ``kl_schedule``) and BPS basis must match.
             Ignored when the run resumes from its own ``last.pt``.
+        extra_grasps: Datasets of the same object set whose executed grasps are added to
+            ``data``'s, object by object (views and the BPS cache stay ``data``'s): e.g. the
+            on-policy grasps of ``ffhflow datagen --sampler-model``. Their digests join the
+            resume check and the checkpoint metadata.
     """
 
     data: Path
@@ -131,6 +136,7 @@ class TrainOptions:
     resume: bool = True
     progress: bool = True
     init_from: Path | None = None
+    extra_grasps: tuple[Path, ...] = ()
 
 
 @dataclass
@@ -178,13 +184,15 @@ def make_datasets(
     data: Path,
     *,
     seed: int,
+    extra_grasps: Sequence[Path] = (),
 ) -> tuple[Dataset, Dataset]:
-    """The training (``train``) and validation (``similar``) example sets of the model."""
+    """The training (``train``) and validation (``similar``) example sets of the model
+    (``extra_grasps``: see :attr:`TrainOptions.extra_grasps`)."""
     wanted = {TRAIN_SPLIT, VALIDATION_SPLIT}
     objects = [o for o, s in zip(cache.object_ids, cache.splits, strict=True) if s in wanted]
     param = getattr(model, "param", None)
     joint_names = param.joint_names if param is not None else JOINT_NAMES_15
-    table = load_grasp_table(data, objects, joint_names=joint_names)
+    table = load_grasp_table(data, objects, joint_names=joint_names, extra=extra_grasps)
     if isinstance(model, Evaluator):
         hard = model.config.hard_negatives
         return (
@@ -471,6 +479,8 @@ class _Run:
         else:
             self.basis, bps_meta = _basis(options, config)
         data_sha = dataset_digest(options.data)
+        check_extra_grasps(options.data, options.extra_grasps)
+        extra_shas = [dataset_digest(path) for path in options.extra_grasps]
         self.expected = {
             "config": config_to_dict(config),
             "dataset_digest": data_sha,
@@ -479,6 +489,8 @@ class _Run:
             "batch_size": self.batch_size,
             "voxel_size": options.voxel_size,
         }
+        if extra_shas:  # absent otherwise, so runs from before the option still resume
+            self.expected["extra_grasps_digests"] = extra_shas
         if payload is not None:
             _check_resumable(payload, self.expected, self.last_path)
         cache = build_bps_cache(
@@ -491,7 +503,7 @@ class _Run:
         )
         self.model = build_model(config)
         self.train_set, self.val_set = make_datasets(
-            self.model, cache, options.data, seed=options.seed
+            self.model, cache, options.data, seed=options.seed, extra_grasps=options.extra_grasps
         )
         if len(self.train_set) == 0:
             raise ValueError(f"{options.data}: no {config.kind} examples in split {TRAIN_SPLIT!r}")
@@ -519,6 +531,16 @@ class _Run:
             "bps_sha256": self.expected["basis_sha256"],
             "bps_voxel_size": options.voxel_size,
             "dataset_digest": data_sha,
+            **(
+                {
+                    "extra_grasps": [
+                        f"{Path(path).resolve().name}@{sha[:12]}"
+                        for path, sha in zip(options.extra_grasps, extra_shas, strict=True)
+                    ]
+                }
+                if extra_shas
+                else {}
+            ),
             "seed": options.seed,
             "batch_size": self.batch_size,
             "train_examples": len(self.train_set),
@@ -796,8 +818,9 @@ def _check_resumable(payload: dict[str, Any], expected: dict[str, Any], path: Pa
     if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
         raise ValueError(f"{path}: has no training state; use another --out")
     saved = json.loads(state["expected"])
-    for key, value in expected.items():
-        if saved.get(key) != value:
+    # extra_grasps_digests is only written when given: absent on one side = none there
+    for key in dict.fromkeys([*expected, "extra_grasps_digests"]):
+        if saved.get(key) != expected.get(key):
             raise ValueError(
                 f"{path}: cannot resume: {key} differs from the saved run "
                 "(use another --out or the same settings)"

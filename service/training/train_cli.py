@@ -4,7 +4,7 @@
                   [--steps N] [--batch-size B] [--max-minutes M] [--threads T] [--seed S]
                   [--val-every N] [--ckpt-every N] [--log-every N] [--val-examples N]
                   [--cache-dir DIR] [--workers W] [--basis FILE] [--no-resume]
-                  [--evaluator-joints]
+                  [--evaluator-joints] [--init-from CKPT] [--extra-grasps DIR ...]
 
 Running the same command again with the same ``--out`` resumes from ``last.pt``. torch is
 imported only when the command runs, so ``ffhflow --help`` works without the ``train`` extra.
@@ -67,6 +67,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="start a new run from this checkpoint's weights (fresh optimiser and schedule)",
+    )
+    parser.add_argument(
+        "--extra-grasps",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="add the executed grasps of this dataset (same object set, e.g. on-policy data "
+        "from `ffhflow datagen --sampler-model`) to --data's; repeatable",
     )
     parser.add_argument(
         "--val-every",
@@ -150,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         ckpt_every=args.ckpt_every,
         log_every=args.log_every,
         init_from=args.init_from,
+        extra_grasps=tuple(args.extra_grasps),
         val_examples=args.val_examples,
         cache_dir=args.cache_dir,
         workers=args.workers,

@@ -210,3 +210,53 @@ def test_empty_split_has_no_examples(cache, table):
     assert len(td.EvaluatorDataset(cache, table, split="novel")) == 0
     with pytest.raises(ValueError, match="no examples"):
         td.GraspDataset(cache, table, split="novel").step_index(0, 4)
+
+
+# ------------------------------------------------------------------ extra grasps
+
+
+def _extra_copy(tmp_path: Path, *, drop: str | None = None, manifest: str | None = None) -> Path:
+    """A copy of the sample dataset, optionally without object ``drop`` in its listing or
+    claiming another object set."""
+    import json
+    import shutil
+
+    copy = tmp_path / "extra"
+    shutil.copytree(SAMPLE, copy)
+    info = json.loads((copy / "dataset.json").read_text())
+    info["objects"] = [o for o in info["objects"] if o["id"] != drop]
+    if manifest is not None:
+        info["manifest"]["digest"] = manifest
+    (copy / "dataset.json").write_text(json.dumps(info))
+    return copy
+
+
+def test_extra_grasps_are_appended_per_object(tmp_path, cache, table):
+    dropped = cache.object_ids[0]
+    extra = _extra_copy(tmp_path, drop=dropped)
+    td.check_extra_grasps(SAMPLE, [extra])
+    merged = td.load_grasp_table(SAMPLE, cache.object_ids, extra=[extra])
+    for object_id in set(cache.object_ids):
+        factor = 1 if object_id == dropped else 2
+        assert len(merged.positives[object_id]) == factor * len(table.positives[object_id])
+        assert len(merged.failures[object_id]) == factor * len(table.failures[object_id])
+        # the appended rows are the copy's grasps: the same poses again, labels kept
+        rows = merged.positives[object_id]
+        np.testing.assert_array_equal(
+            merged.T_object_palm[rows[: len(rows) // factor]],
+            table.T_object_palm[table.positives[object_id]],
+        )
+        if factor == 2:
+            np.testing.assert_array_equal(
+                merged.T_object_palm[rows[len(rows) // 2 :]],
+                table.T_object_palm[table.positives[object_id]],
+            )
+    assert merged.success.sum() == sum(len(v) for v in merged.positives.values())
+
+
+def test_extra_grasps_of_another_object_set_are_refused(tmp_path):
+    other = _extra_copy(tmp_path, manifest="0" * 64)
+    with pytest.raises(ValueError, match="another object set"):
+        td.check_extra_grasps(SAMPLE, [other])
+    with pytest.raises(ValueError, match="no dataset.json"):
+        td.check_extra_grasps(SAMPLE, [tmp_path / "nothing"])

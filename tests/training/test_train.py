@@ -235,6 +235,36 @@ def test_warm_start_takes_the_weights_not_the_optimiser_and_checks_the_model(tmp
         tr.train(tiny_config("lvm"), options(tmp_path / "other", cache_dir, init_from=source))
 
 
+def test_extra_grasps_add_examples_and_join_the_resume_check(tmp_path, cache_dir):
+    import shutil
+
+    extra = tmp_path / "extra"
+    shutil.copytree(SAMPLE, extra)  # the same object set, so every grasp appears twice
+    plain = tr.train(tiny_config("evaluator"), options(tmp_path / "plain", cache_dir, steps=1))
+    merged = tr.train(
+        tiny_config("evaluator"),
+        options(tmp_path / "merged", cache_dir, steps=2, extra_grasps=(extra,)),
+    )
+    assert plain.step == 1 and merged.step == 2
+    meta = {
+        name: json.loads(torch.load(tmp_path / name / tr.LAST, weights_only=True)["metadata"])
+        for name in ("plain", "merged")
+    }
+    # twice the positives and failures per object: twice the examples, up to rounding
+    # (each view draws round(4P/3) hard negatives)
+    ratio = meta["merged"]["train_examples"] / meta["plain"]["train_examples"]
+    assert 1.9 < ratio < 2.1
+    assert meta["merged"]["extra_grasps"] == [f"extra@{dataset_digest(extra)[:12]}"]
+    assert "extra_grasps" not in meta["plain"]
+    with pytest.raises(ValueError, match="extra_grasps_digests differs"):
+        tr.train(tiny_config("evaluator"), options(tmp_path / "merged", cache_dir, steps=3))
+    with pytest.raises(ValueError, match="extra_grasps_digests differs"):
+        tr.train(
+            tiny_config("evaluator"),
+            options(tmp_path / "plain", cache_dir, steps=3, extra_grasps=(extra,)),
+        )
+
+
 def test_time_budget_checkpoints_and_stops(tmp_path, cache_dir):
     config = tiny_config("cvae")
     stopped = tr.train(config, options(tmp_path, cache_dir, steps=10_000, max_minutes=1e-9))

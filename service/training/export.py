@@ -467,6 +467,12 @@ def _provenance(metadata: dict[str, Any]) -> dict[str, Any]:
     return entry
 
 
+def evaluator_pose_layout(joints: bool) -> str:
+    """The manifest's description of the evaluator's ``pose`` input."""
+    layout = "rotation row-major (9) then translation [m] (3), object-centroid frame"
+    return layout + (", then the 15 joints [rad] in hand.joint_names order" if joints else "")
+
+
 def build_manifest(
     *,
     checkpoint: Checkpoint,
@@ -509,13 +515,10 @@ def build_manifest(
         },
         "grasp_parameterisation": None if param is None else param.to_dict(),
         "evaluator_input": {
-            "pose": "rotation row-major (9) then translation [m] (3), object-centroid frame"
-            + (
-                ", then the 15 joints [rad] in hand.joint_names order"
-                if evaluator is not None
+            "pose": evaluator_pose_layout(
+                evaluator is not None
                 and isinstance(evaluator.model, Evaluator)
                 and evaluator.model.config.joints
-                else ""
             ),
             "bps": "the same BPS feature the encoder reads",
         },
@@ -555,6 +558,29 @@ def build_manifest(
     return manifest
 
 
+def _matching_evaluator(
+    evaluator_checkpoint: str | Path | Checkpoint, basis: np.ndarray, voxel_size: float | None
+) -> Checkpoint:
+    """The evaluator checkpoint, refused unless it is one and learnt on the generator's BPS
+    features (the same basis and voxel size: one encoding per request feeds both)."""
+    evaluator = (
+        evaluator_checkpoint
+        if isinstance(evaluator_checkpoint, Checkpoint)
+        else load_checkpoint(evaluator_checkpoint)
+    )
+    if not isinstance(evaluator.model, Evaluator):
+        raise ValueError("evaluator_checkpoint: not an evaluator checkpoint")
+    if not np.array_equal(evaluator.basis, basis):
+        raise ValueError("evaluator_checkpoint: trained on a different BPS basis")
+    trained_with = evaluator.metadata.get("bps_voxel_size")
+    if trained_with != voxel_size:
+        raise ValueError(
+            f"evaluator_checkpoint: trained with BPS voxel size {trained_with}, "
+            f"the generator with {voxel_size}"
+        )
+    return evaluator
+
+
 def export_model(
     checkpoint: str | Path | Checkpoint,
     out_dir: str | Path,
@@ -591,23 +617,11 @@ def export_model(
     evaluator: Checkpoint | None = None
     evaluator_model: Evaluator | None = None
     if evaluator_checkpoint is not None:
-        evaluator = (
-            evaluator_checkpoint
-            if isinstance(evaluator_checkpoint, Checkpoint)
-            else load_checkpoint(evaluator_checkpoint)
+        evaluator = _matching_evaluator(
+            evaluator_checkpoint, ckpt.basis, ckpt.metadata.get("bps_voxel_size")
         )
-        if not isinstance(evaluator.model, Evaluator):
-            raise ValueError("evaluator_checkpoint: not an evaluator checkpoint")
+        assert isinstance(evaluator.model, Evaluator)
         evaluator_model = evaluator.model
-        if not np.array_equal(evaluator.basis, ckpt.basis):
-            raise ValueError("evaluator_checkpoint: trained on a different BPS basis")
-        voxels = (evaluator.metadata.get("bps_voxel_size"), ckpt.metadata.get("bps_voxel_size"))
-        if voxels[0] != voxels[1]:
-            # One encoding per request feeds both: they must have learnt on the same features.
-            raise ValueError(
-                f"evaluator_checkpoint: trained with BPS voxel size {voxels[0]}, "
-                f"the generator with {voxels[1]}"
-            )
     if ckpt.basis.shape != (bps_size(ckpt.model.config), 3):
         raise ValueError("checkpoint: basis does not match the model's bps_size")
     out = Path(out_dir)
@@ -632,5 +646,87 @@ def export_model(
         epsilon=epsilon,
         calibration=calibration,
     )
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def replace_evaluator(
+    evaluator_checkpoint: str | Path | Checkpoint,
+    source_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    epsilon: float | None = None,
+    opset: int = OPSET,
+    overwrite: bool = False,
+    verify: bool = True,
+) -> dict[str, Any]:
+    """A new model version: the generator graphs of ``source_dir`` unchanged, a new evaluator.
+
+    For an evaluator retrained on new data (e.g. on-policy grasps) beside a generator whose
+    training checkpoint need not be at hand: the generator's files are copied byte for byte
+    (their sha256 checked against the source manifest first), the evaluator graph is
+    exported (and verified) from ``evaluator_checkpoint``, and the manifest is the source's
+    with the evaluator's entries, the file hashes and ``derived_from`` replaced. The
+    uncertainty calibration (the flows') is kept; the ranking weight is ``epsilon`` or a
+    marked placeholder, since the one tuned for the old evaluator need not fit the new.
+
+    Raises:
+        FileExistsError: ``out_dir`` exists and ``overwrite`` is false.
+        ValueError: Not an evaluator checkpoint; a source file fails its checksum; another
+            BPS basis or voxel size than the source's generator; ``out_dir`` is the source.
+        RuntimeError: The evaluator graph fails verification.
+    """
+    source, out = Path(source_dir), Path(out_dir)
+    if out.resolve() == source.resolve():
+        raise ValueError("out_dir: must differ from the source version")
+    manifest: dict[str, Any] = json.loads((source / MANIFEST_FILE).read_text())
+    for name, digest in manifest["files"].items():
+        if sha256_file(source / name) != digest:
+            raise ValueError(f"source_dir: {source / name} does not match its manifest sha256")
+    basis = np.load(source / BASIS_FILE, allow_pickle=False)
+    evaluator = _matching_evaluator(evaluator_checkpoint, basis, manifest["bps"].get("voxel_size"))
+    assert isinstance(evaluator.model, Evaluator)
+    if out.exists():
+        if not overwrite:
+            raise FileExistsError(f"{out} exists (pass overwrite=True / --force)")
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    (spec,) = graph_specs(evaluator.model)
+    for name in manifest["files"]:
+        if name != spec.file:
+            shutil.copyfile(source / name, out / name)
+    export_graph(spec, out / spec.file, opset=opset)
+    if verify:
+        check_graph(spec, out / spec.file)
+    source_sha = sha256_file(source / MANIFEST_FILE)
+    manifest.update(
+        name=out.parent.name,
+        version=out.name,
+        created_utc=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        evaluator=_model_entry(evaluator.model, evaluator),
+        evaluator_training=_provenance(evaluator.metadata),
+        derived_from={
+            "version": f"{source.parent.name}/{source.name}",
+            "manifest_sha256": source_sha,
+            "replaced": ["evaluator"],
+        },
+    )
+    manifest["exporter"]["evaluator"] = {"torch": torch.__version__, "opset": opset}
+    manifest["graphs"][spec.name] = {
+        "file": spec.file,
+        "description": spec.description,
+        "inputs": [t.to_dict() for t in spec.inputs],
+        "outputs": [t.to_dict() for t in spec.outputs],
+    }
+    manifest["evaluator_input"]["pose"] = evaluator_pose_layout(evaluator.model.config.joints)
+    manifest["ranking"].update(
+        epsilon=EPSILON_PLACEHOLDER if epsilon is None else float(epsilon),
+        placeholder=epsilon is None,
+    )
+    manifest["files"] = {
+        path.name: sha256_file(path)
+        for path in sorted(out.iterdir())
+        if path.is_file() and path.name != MANIFEST_FILE
+    }
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest

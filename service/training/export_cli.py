@@ -2,6 +2,12 @@
 
     ffhflow export CHECKPOINT --to model_store/NAME/VERSION [--evaluator CHECKPOINT]
                    [--epsilon E] [--calibration FILE.json] [--opset N] [--force] [--no-verify]
+    ffhflow export EVALUATOR_CHECKPOINT --to model_store/NAME/NEW --generator-from
+                   model_store/NAME/OLD [--epsilon E] [--force] [--no-verify]
+
+The second form makes a new version from an existing one with only its evaluator replaced
+(the generator graphs copied byte for byte, its calibration kept; ε a placeholder unless
+given): for an evaluator retrained on new data when the generator's checkpoint is not kept.
 
 torch is imported only when the command runs, so ``ffhflow --help`` stays fast and works
 without the ``train`` extra.
@@ -33,6 +39,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="JSON file with the uncertainty percentiles block (default: a placeholder)",
     )
+    parser.add_argument(
+        "--generator-from",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="CHECKPOINT is an evaluator: copy this version's generator graphs and replace "
+        "only its evaluator",
+    )
     parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     parser.add_argument("--force", action="store_true", help="replace an existing folder")
     parser.add_argument(
@@ -43,13 +57,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Export; returns 0 on success, 1 when the output folder exists, 2 without torch."""
     try:
-        from service.training.export import export_model
+        from service.training.export import export_model, replace_evaluator
     except ImportError as error:  # torch or onnx missing: the serving-only install
         sys.stderr.write(f"ffhflow export needs the train extra ({error})\n")
         return 2
     if args.epsilon is not None and not 0.0 <= args.epsilon <= 1.0:
         sys.stderr.write("--epsilon must lie in [0, 1]\n")
         return 1
+    if args.generator_from is not None:
+        if args.evaluator is not None or args.calibration is not None:
+            sys.stderr.write(
+                "--generator-from: CHECKPOINT is the evaluator; no --evaluator or "
+                "--calibration (the source's calibration is kept)\n"
+            )
+            return 1
+        try:
+            manifest = replace_evaluator(
+                args.checkpoint,
+                args.generator_from,
+                args.out_dir,
+                epsilon=args.epsilon,
+                opset=args.opset,
+                overwrite=args.force,
+                verify=not args.no_verify,
+            )
+        except (FileExistsError, ValueError) as error:
+            sys.stderr.write(f"{error}\n")
+            return 1
+        sys.stdout.write(
+            f"wrote {args.out_dir}: evaluator replaced, generator graphs of "
+            f"{args.generator_from}, {len(manifest['files'])} files\n"
+        )
+        return 0
     calibration = json.loads(args.calibration.read_text()) if args.calibration else None
     try:
         manifest = export_model(

@@ -345,6 +345,63 @@ def test_an_evaluator_that_reads_the_joints_exports_and_serves(store, tmp_path):
     assert not np.allclose(other.evaluator_success_prob, scored.evaluator_success_prob)
 
 
+def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp_path):
+    from service.runtime.model_store import ModelStore
+    from service.types import GenerateRequest
+
+    source = tmp_path / "store" / "ffhflow-lvm" / "1"
+    checkpoints = store["checkpoints"]
+    ex.export_model(
+        checkpoints["lvm"], source, evaluator_checkpoint=checkpoints["evaluator"], epsilon=0.7
+    )
+    old = json.loads((source / "manifest.json").read_text())
+    torch.manual_seed(2)
+    retrained = mdl.Evaluator(cfg.EvaluatorConfig(size="tiny", bps_size=M, hidden=32, inner=16))
+    bps, euler, t, _ = training_batch(64, 2)
+    pose = mdl.grasp_features(rep.euler_sxyz_to_matrix(euler), t)
+    train(retrained, lambda s: retrained.losses(bps, pose, (torch.arange(64) % 3 == 0).float()))
+    meta = {"data_id": "other@1", "data_commit": "c2", "code_commit": "c2"}
+    path = mdl.save_checkpoint(tmp_path / "ev2.pt", retrained, basis=store["basis"], metadata=meta)
+
+    parser = argparse.ArgumentParser()
+    export_cli.add_arguments(parser)
+    out = source.parent / "2"
+    argv = [str(path), "--to", str(out), "--generator-from", str(source)]
+    assert export_cli.run(parser.parse_args(argv)) == 0
+    new = json.loads((out / "manifest.json").read_text())
+    for name in ("encoder.onnx", "prior_sample.onnx", "grasp_sample.onnx", ex.BASIS_FILE):
+        assert (out / name).read_bytes() == (source / name).read_bytes()
+    assert new["files"]["evaluator.onnx"] != old["files"]["evaluator.onnx"]
+    assert new["files"]["evaluator.onnx"] == sha256_file(out / "evaluator.onnx")
+    assert (new["version"], new["evaluator_training"]["data_id"]) == ("2", "other@1")
+    assert new["derived_from"]["version"] == "ffhflow-lvm/1"
+    assert new["derived_from"]["manifest_sha256"] == sha256_file(source / "manifest.json")
+    assert new["ranking"]["placeholder"] and not old["ranking"]["placeholder"]
+    assert (new["uncertainty"], new["model"]) == (old["uncertainty"], old["model"])
+    (probability,) = session(out, "evaluator").run(
+        None, {"bps": cloud(4).numpy(), "pose": pose[:5].numpy()}
+    )
+    assert_parity(retrained.predict(cloud(4), pose[:5]), probability)
+
+    served = ModelStore(tmp_path / "store")
+    served.load()
+    assert served.ready, served.models()
+    _, pipeline = served.get("ffhflow-lvm", "2")
+    points = (0.04 * np.random.default_rng(0).standard_normal((500, 3))).astype(np.float32)
+    request = GenerateRequest(points=points, frame_id="c", top_k=4, seed=0)
+    assert len(pipeline.generate(request).grasps) == 4
+    # refused: an existing folder, the source itself, another basis, a corrupt source
+    assert export_cli.run(parser.parse_args(argv)) == 1
+    with pytest.raises(ValueError, match="must differ"):
+        ex.replace_evaluator(path, source, source)
+    other = mdl.save_checkpoint(tmp_path / "ev3.pt", retrained, basis=make_basis(M, seed=98))
+    with pytest.raises(ValueError, match="basis"):
+        ex.replace_evaluator(other, source, source.parent / "3")
+    (source / "encoder.onnx").write_bytes(b"broken")
+    with pytest.raises(ValueError, match="encoder.onnx does not match"):
+        ex.replace_evaluator(path, source, source.parent / "4")
+
+
 def test_untrained_flows_are_not_exported(tmp_path):
     model = mdl.FFHFlowCNF(cfg.CNFConfig(extractor=TINY_EXTRACTOR, flow=TINY_FLOW))
     path = mdl.save_checkpoint(tmp_path / "c.pt", model, basis=make_basis(M))

@@ -131,13 +131,17 @@ def _report(args: argparse.Namespace) -> int:
 
 def _choose(args: argparse.Namespace) -> int:
     from service.evaluation.epsilon import choose_epsilon, write_epsilon
-    from service.evaluation.methods import latest_version
+    from service.evaluation.methods import method_directory, split_method
     from service.evaluation.runner import load_results
     from service.runtime.manifest import load_manifest
 
     results = [load_results(path) for path in args.results]
-    model_dir = args.model_store / args.model
-    directory = model_dir / args.version if args.version else latest_version(model_dir)
+    model, pinned = split_method(args.model)  # NAME@VERSION: the method as the run named it
+    if pinned is not None and args.version and args.version != pinned:
+        sys.stderr.write(f"--version {args.version} contradicts --model {args.model}\n")
+        return 2
+    version = pinned or args.version
+    directory = method_directory(f"{model}@{version}" if version else model, args.model_store)
     current = float(load_manifest(directory).ranking.epsilon)
     choice = choose_epsilon(results, args.model, current=current)
     for eps, rate in sorted(choice.rates.items()):
@@ -147,7 +151,7 @@ def _choose(args: argparse.Namespace) -> int:
         return 0
     path = write_epsilon(
         args.model_store,
-        args.model,
+        model,
         choice,
         version=directory.name,
         sources=[str(p) for p in args.results],

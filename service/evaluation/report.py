@@ -59,11 +59,25 @@ class Rate:
         )
 
 
+SCENE_KEYS = ("seed", "yaw", "sampling_seed", "points", "camera_distance_m", "camera_elevation_rad")
+"""What identifies a trial's scene: equal in two runs = the very same placement and view."""
+
+
+def _same_scene(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+    return all(a.get(key) == b.get(key) for key in SCENE_KEYS)
+
+
 def merge(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """One result set from several ``results.json`` (records of a repeated object are kept
-    once, from the first file that has them)."""
+    """One result set from several ``results.json``.
+
+    A trial (set, object, trial number) that several files hold is kept once, from the
+    first file that has it; when a later file ran *other methods on the same scene* (equal
+    :data:`SCENE_KEYS`: same seeds, placement and view, as runs with equal settings give),
+    those methods join the trial, so a new model run alone compares with an earlier run's
+    methods on identical scenes. Methods of a differing scene are dropped with it.
+    """
     records: list[dict[str, Any]] = []
-    seen: set[tuple[str, str, int]] = set()
+    seen: dict[tuple[str, str, int], dict[str, Any]] = {}
     methods: dict[str, Any] = {}
     order: list[str] = []
     objects: list[dict[str, Any]] = []
@@ -78,10 +92,15 @@ def merge(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         for record in result["records"]:
             key = (record["set"], record["object"], int(record["trial"]))
             if key in seen:
+                first = seen[key]
+                if _same_scene(first, record):
+                    for name, entry in record.get("methods", {}).items():
+                        first["methods"].setdefault(name, entry)
                 continue
-            seen.add(key)
+            kept = {**record, "methods": dict(record.get("methods", {}))}  # inputs untouched
+            seen[key] = kept
             new_objects.add((record["set"], record["object"]))
-            records.append(record)
+            records.append(kept)
         objects += [o for o in result["objects"] if (o["set"], o["id"]) in new_objects]
         machines.append(result.get("machine", {}))
         settings.append(result.get("settings", {}))
@@ -474,9 +493,17 @@ def diversity_table(data: Mapping[str, Any]) -> str:
                 if value is not None:
                     values[key].append(float(value))
         modes = covered = 0
+        # modes are the union of one run's successes: a method merged in from another run
+        # (:func:`merge`) was not part of them, so it gets no coverage figure
+        in_modes = all(method in obj["coverage"]["covered"] for obj in data["objects"])
         for obj in data["objects"]:
             modes += obj["coverage"]["modes"]
             covered += obj["coverage"]["covered"].get(method, 0)
+        coverage_cell = (
+            f"{covered}/{modes}" + (f" ({100 * covered / modes:.0f} %)" if modes else "")
+            if in_modes
+            else "– (merged from another run)"
+        )
         rows.append(
             [
                 f"`{method}`",
@@ -490,7 +517,7 @@ def diversity_table(data: Mapping[str, Any]) -> str:
                 _fmt(float(np.mean(values["collision_free"])), 1)
                 if values["collision_free"]
                 else "–",
-                f"{covered}/{modes}" + (f" ({100 * covered / modes:.0f} %)" if modes else ""),
+                coverage_cell,
             ]
         )
     header = [

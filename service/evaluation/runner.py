@@ -45,9 +45,9 @@ from service.evaluation.methods import (
     HEURISTIC,
     Candidates,
     GraspMethod,
-    latest_version,
     load_method,
     manifest_digest,
+    method_directory,
 )
 from service.evaluation.objects import EvalObject
 from service.evaluation.scene import (
@@ -126,7 +126,7 @@ def describe_methods(names: Sequence[str], model_store: str | Path) -> dict[str,
         if name == HEURISTIC:
             described[name] = {"kind": HEURISTIC}
             continue
-        directory = latest_version(Path(model_store) / name)
+        directory = method_directory(name, model_store)
         manifest = load_manifest(directory)
         described[name] = {
             "kind": manifest.kind,

@@ -16,9 +16,9 @@ pytest.importorskip("onnxruntime")
 
 from service.cli import main  # noqa: E402
 from service.errors import InvalidInput  # noqa: E402
-from service.evaluation.methods import HeuristicMethod, load_method  # noqa: E402
+from service.evaluation.methods import HeuristicMethod, load_method, method_directory  # noqa: E402
 from service.evaluation.objects import resolve_objects  # noqa: E402
-from service.evaluation.report import build_report, success_rate  # noqa: E402
+from service.evaluation.report import build_report, merge, success_rate  # noqa: E402
 from service.evaluation.runner import EvalSettings, load_results, run_benchmark  # noqa: E402
 from service.evaluation.scene import build_scene, trial_seeds  # noqa: E402
 from service.geometry.render import load_object_mesh  # noqa: E402
@@ -143,6 +143,54 @@ def test_report_and_cli(small_run, tmp_path):
     packed = tmp_path / "results.json.gz"
     packed.write_bytes(gzip.compress((out / "results.json").read_bytes()))
     assert load_results(packed) == load_results(out)
+
+
+def test_a_pinned_version_run_alone_joins_the_earlier_trials(
+    small_run, tiny_store, object_folder, tmp_path, capsys
+):
+    """``NAME@VERSION`` runs one version; the report merges it into an earlier run's trials
+    when the scenes are the same, and only then."""
+    out, _ = small_run
+    pinned = f"{LVM_NAME}@1"
+    objects = resolve_objects(str(object_folder))
+    alone = run_benchmark(
+        objects, [pinned], model_store=tiny_store, out_dir=tmp_path / "a", settings=SETTINGS
+    )
+    assert alone.results["methods"][pinned]["version"] == "1"
+    merged = merge([load_results(out), alone.results])
+    assert merged["method_order"] == [*METHODS, pinned]
+    for record in merged["records"]:
+        assert set(record["methods"]) == {*METHODS, pinned}
+        # the same model on the same scene: the very same candidates
+        same = record["methods"][pinned]["candidates"], record["methods"][LVM_NAME]["candidates"]
+        assert same[0] == same[1]
+    assert set(load_results(out)["records"][0]["methods"]) == set(METHODS)  # inputs untouched
+    text = build_report([load_results(out), alone.results], tmp_path / "report")
+    assert f"`{pinned}`" in text and "– (merged from another run)" in text
+    other = run_benchmark(
+        objects[:1],
+        [pinned],
+        model_store=tiny_store,
+        out_dir=tmp_path / "b",
+        settings=SETTINGS.model_copy(update={"seed": 1}),
+    )
+    kept = merge([load_results(out), other.results])["records"]
+    assert all(set(r["methods"]) == set(METHODS) for r in kept)  # other scenes: not mixed in
+    code = main(
+        ["eval-sim", "choose-epsilon", str(tmp_path / "a"), "--model", pinned,
+         "--model-store", str(tiny_store), "--dry-run"]
+    )  # fmt: skip
+    # the pinned version resolves; this folder has no "similar" trials to choose ε on
+    assert code == 2 and f"no 'similar' trial of '{pinned}'" in capsys.readouterr().err
+    code = main(
+        ["eval-sim", "choose-epsilon", str(tmp_path / "a"), "--model", f"{LVM_NAME}@7",
+         "--model-store", str(tiny_store), "--dry-run"]
+    )  # fmt: skip
+    assert code == 2 and "no version '7'" in capsys.readouterr().err
+    with pytest.raises(InvalidInput, match="no version '7'"):
+        method_directory(f"{LVM_NAME}@7", tiny_store)
+    with pytest.raises(InvalidInput, match="NAME@VERSION"):
+        method_directory("@1", tiny_store)
 
 
 def test_cli_rejects_bad_arguments(tiny_store, object_folder, tmp_path, capsys):

@@ -54,3 +54,17 @@ $PY/ffhflow export "$RUNS/cvae/best.pt" --to model_store/ffhnet-cvae/1 \
 $PY/ffhflow calibrate --model ffhflow-lvm --data "$DATA/dataset"
 $PY/ffhflow calibrate --model ffhflow-cnf --data "$DATA/dataset"
 # ε: `ffhflow eval-sim choose-epsilon` on a benchmark run (docs/evaluation.md).
+
+# ffhflow-lvm/4 = lvm/3's flows + an evaluator that also saw lvm/3's own samples
+# (docs/data.md "On-policy data"): lvm/3 samples 100 grasps on each of 4 views of the first
+# 100 train objects, the collision-free ones are simulated; the evaluator retrains on the
+# heuristic dataset plus these grasps, and replaces lvm/3's evaluator in a new version.
+$PY/ffhflow datagen --objects "$DATA/objects" --out "$DATA/onpolicy_lvm3" --splits train \
+  --limit 100 --views 4 --workers 2 --sampler-model ffhflow-lvm@3 --samples-per-view 100
+$PY/ffhflow train evaluator --config configs/models/evaluator_compact.json \
+  --out "$RUNS/evaluator_op" --data "$DATA/dataset" --extra-grasps "$DATA/onpolicy_lvm3" \
+  --threads 2 --bps-voxel-size $VOXEL --batch-size 2048 --steps 1500 --val-every 100 \
+  > "$RUNS.evaluator_op.log" 2>&1
+$PY/ffhflow export "$RUNS/evaluator_op/best.pt" --to model_store/ffhflow-lvm/4 \
+  --generator-from model_store/ffhflow-lvm/3
+# then ε for lvm/4 from its benchmark run (docs/evaluation.md, "ffhflow-lvm/4").

@@ -330,7 +330,7 @@ def load_pipeline(directory: Path) -> GraspPipeline:
     """
     directory = Path(directory)
     name = directory.parent.name
-    store = _OneModelStore(directory.parent.parent, name)
+    store = _OneModelStore(directory.parent.parent, name, directory.name)
     store.load()
     try:
         _, pipeline = store.get(name, directory.name)
@@ -342,11 +342,12 @@ def load_pipeline(directory: Path) -> GraspPipeline:
 
 
 class _OneModelStore(ModelStore):
-    """The model store restricted to one model (the others are not loaded)."""
+    """The model store restricted to one version of one model (nothing else is loaded; an
+    older version too, which the serving ``latest`` policy would not load)."""
 
-    def __init__(self, root: str | Path, name: str) -> None:
-        super().__init__(root, intra_op_threads=1, inter_op_threads=1)
-        self._only = name
+    def __init__(self, root: str | Path, name: str, version: str) -> None:
+        super().__init__(root, intra_op_threads=1, inter_op_threads=1, version_policy="all")
+        self._only = (name, version)
 
     def discover(self) -> list[tuple[str, str, Path]]:
-        return [entry for entry in super().discover() if entry[0] == self._only]
+        return [entry for entry in super().discover() if entry[:2] == self._only]

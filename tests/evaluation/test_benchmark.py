@@ -193,6 +193,17 @@ def test_a_pinned_version_run_alone_joins_the_earlier_trials(
         method_directory("@1", tiny_store)
 
 
+def test_a_pinned_older_version_loads_beside_a_newer_one(tiny_store, tmp_path):
+    import shutil
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny_store / LVM_NAME, store / LVM_NAME)
+    shutil.copytree(store / LVM_NAME / "1", store / LVM_NAME / "2")
+    assert load_method(LVM_NAME, store).directory.name == "2"
+    older = load_method(f"{LVM_NAME}@1", store)  # the serving policy would load only 2
+    assert older.directory.name == "1" and older.pipeline.kind == "lvm"
+
+
 def test_cli_rejects_bad_arguments(tiny_store, object_folder, tmp_path, capsys):
     code = main(
         [

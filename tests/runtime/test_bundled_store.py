@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "3"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
+    assert {("ffhflow-lvm", "4"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 
@@ -53,3 +53,27 @@ def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:
     # Palm positions lie near the object (the cloud is ~0.65 m in front of the camera).
     distance = np.linalg.norm(result.grasps.translations - points.mean(axis=0), axis=1)
     assert np.all(distance < 0.5)
+
+
+def test_a_derived_version_matches_its_source() -> None:
+    """``ffhflow-lvm/4`` is lvm/3 with a new evaluator (``export --generator-from``): its
+    manifest names the source by its manifest's sha256, and every file it did not replace
+    is the source's."""
+    import hashlib
+    import json
+
+    derived = 0
+    for manifest_path in sorted((ROOT / "model_store").glob("*/*/manifest.json")):
+        manifest = json.loads(manifest_path.read_text())
+        source = manifest.get("derived_from")
+        if source is None:
+            continue
+        derived += 1
+        source_dir = ROOT / "model_store" / source["version"]
+        source_bytes = (source_dir / "manifest.json").read_bytes()
+        assert hashlib.sha256(source_bytes).hexdigest() == source["manifest_sha256"]
+        source_files = json.loads(source_bytes)["files"]
+        replaced = {manifest["graphs"][name]["file"] for name in source["replaced"]}
+        for name, digest in manifest["files"].items():
+            assert (digest == source_files[name]) == (name not in replaced), name
+    assert derived >= 1

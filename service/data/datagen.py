@@ -85,6 +85,7 @@ from service.hand.joints import JOINT_NAMES_15
 from service.sim.messages import MAX_GRASPS, MAX_TIMEOUT_S
 from service.sim.trial import FailureReason, TrialSettings
 from service.typed import BoolArray, Float32Array, Float64Array, IntArray
+from service.types import SceneSpec
 
 if TYPE_CHECKING:
     from service.sim.queue import QueueSettings
@@ -359,6 +360,24 @@ class ViewData:
     T_world_object: Float64Array
     intrinsics: CameraIntrinsics
     rendered_points: int
+
+    @property
+    def points_camera(self) -> Float32Array:
+        """(N, 3) float32 [m], the stored points back in the camera optical frame (what a
+        robot would send the server)."""
+        centroid = self.T_camera_centroid[:3, 3]
+        result: Float32Array = (self.points.astype(np.float64) + centroid).astype(np.float32)
+        return result
+
+    def camera_scene(self) -> SceneSpec:
+        """The collision scene in the camera frame: the table plane (world z = 0, up +z) and
+        the object's own cloud."""
+        T_camera_world = invert_transform(self.T_world_camera)
+        return SceneSpec(
+            support_plane_point=T_camera_world[:3, 3].copy(),
+            support_plane_normal=T_camera_world[:3, :3] @ np.array([0.0, 0.0, 1.0]),
+            use_cloud=True,
+        )
 
     @property
     def T_camera_object(self) -> Float64Array:

@@ -32,7 +32,7 @@ from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.geometry.rotations import invert_transform
 from service.hand.joints import JOINT_NAMES_15
-from service.types import GenerateRequest, SceneSpec
+from service.types import GenerateRequest
 
 if TYPE_CHECKING:
     from service.data.datagen import ViewData
@@ -127,16 +127,6 @@ def _pipeline(settings: ModelSamplerSettings) -> GraspPipeline:
     return _PIPELINES[key]
 
 
-def view_scene(view: ViewData) -> SceneSpec:
-    """The collision scene of a view in its camera frame: the table (world z = 0), the cloud."""
-    T_camera_world = invert_transform(view.T_world_camera)
-    return SceneSpec(
-        support_plane_point=T_camera_world[:3, 3].copy(),
-        support_plane_normal=T_camera_world[:3, :3] @ np.array([0.0, 0.0, 1.0]),
-        use_cloud=True,
-    )
-
-
 def view_seeds(seed: int, views: int) -> list[int]:
     """(K,) sampling seeds of the views, drawn from the object's grasp seed."""
     return [int(s) for s in np.random.SeedSequence(seed).generate_state(views, np.uint32)]
@@ -159,16 +149,14 @@ def sample_model_grasps(
     pipeline = _pipeline(settings)
     rotations, translations, joints = [], [], []
     for view, view_seed in zip(views, view_seeds(seed, len(views)), strict=True):
-        centroid = view.T_camera_centroid[:3, 3]
-        points = (view.points.astype(np.float64) + centroid).astype(np.float32)
         result = pipeline.generate(
             GenerateRequest(
-                points=points,
+                points=view.points_camera,
                 frame_id="camera",
                 num_samples=settings.samples_per_view,
                 top_k=settings.samples_per_view,
                 seed=view_seed,
-                scene=view_scene(view),
+                scene=view.camera_scene(),
             )
         )
         assert result.collision is not None  # a scene was given

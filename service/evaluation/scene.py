@@ -104,8 +104,7 @@ class TrialScene:
     points_camera: Float32Array = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        centroid = self.view.T_camera_centroid[:3, 3]
-        self.points_camera = (self.view.points.astype(np.float64) + centroid).astype(np.float32)
+        self.points_camera = self.view.points_camera
 
     @property
     def T_world_object(self) -> Float64Array:  # noqa: N802 (frame-name convention)
@@ -119,12 +118,7 @@ class TrialScene:
 
     def scene_spec(self) -> SceneSpec:
         """The collision scene in the camera frame: the table plane and the cloud."""
-        T_camera_world = invert_transform(self.T_world_camera)
-        return SceneSpec(
-            support_plane_point=T_camera_world[:3, 3].copy(),
-            support_plane_normal=T_camera_world[:3, :3] @ np.array([0.0, 0.0, 1.0]),
-            use_cloud=True,
-        )
+        return self.view.camera_scene()
 
     def to_object(self, grasps: GraspBatch) -> GraspBatch:
         """Camera-frame grasps in the object frame (what the trial world executes)."""

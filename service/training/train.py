@@ -531,22 +531,17 @@ class _Run:
             "bps_sha256": self.expected["basis_sha256"],
             "bps_voxel_size": options.voxel_size,
             "dataset_digest": data_sha,
-            **(
-                {
-                    "extra_grasps": [
-                        f"{Path(path).resolve().name}@{sha[:12]}"
-                        for path, sha in zip(options.extra_grasps, extra_shas, strict=True)
-                    ]
-                }
-                if extra_shas
-                else {}
-            ),
             "seed": options.seed,
             "batch_size": self.batch_size,
             "train_examples": len(self.train_set),
             "val_examples": min(len(self.val_set), options.val_examples),
             "torch": torch.__version__,
         }
+        if extra_shas:
+            self.metadata["extra_grasps"] = [
+                f"{Path(path).resolve().name}@{sha[:12]}"
+                for path, sha in zip(options.extra_grasps, extra_shas, strict=True)
+            ]
         if payload is not None:  # a resumed warm start keeps its provenance
             initialised_from = json.loads(payload.get("metadata", "{}")).get("init_from")
         if initialised_from is not None:
@@ -818,8 +813,8 @@ def _check_resumable(payload: dict[str, Any], expected: dict[str, Any], path: Pa
     if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
         raise ValueError(f"{path}: has no training state; use another --out")
     saved = json.loads(state["expected"])
-    # extra_grasps_digests is only written when given: absent on one side = none there
-    for key in dict.fromkeys([*expected, "extra_grasps_digests"]):
+    # a key written only when set (extra_grasps_digests) counts on either side: absent = unset
+    for key in dict.fromkeys([*expected, *saved]):
         if saved.get(key) != expected.get(key):
             raise ValueError(
                 f"{path}: cannot resume: {key} differs from the saved run "

@@ -438,6 +438,29 @@ def test_generated_views_lie_on_the_object_surface(
     np.testing.assert_allclose(back, grasps.grasps.as_matrices(), atol=1e-9)
 
 
+def test_view_in_the_camera_frame_and_its_collision_scene(
+    objects: Path, dataset: tuple[Path, str, str]
+) -> None:
+    """``points_camera`` is the cloud where the camera saw it (on the mesh once mapped to the
+    object frame) and ``camera_scene`` is the world table z = 0 seen from that camera."""
+    root, _, _ = dataset
+    mesh = load_object_mesh(objects / "train" / "train_cylinder_0000" / "model.urdf")
+    view = load_view(root, "train_cylinder_0000", 0)
+    assert view.points_camera.dtype == np.float32
+    assert np.all(view.points_camera[:, 2] > 0.3)  # in front of a camera 0.5-0.9 m away
+    T_object_camera = invert_transform(view.T_camera_object)
+    points = view.points_camera.astype(np.float64)[::50]
+    _, distance, _ = trimesh.proximity.closest_point(
+        mesh, points @ T_object_camera[:3, :3].T + T_object_camera[:3, 3]
+    )
+    assert np.percentile(distance, 95) < 0.004
+    scene = view.camera_scene()
+    assert scene.use_cloud and scene.support_plane_point is not None
+    T_wc = view.T_world_camera
+    assert (T_wc[:3, :3] @ scene.support_plane_point + T_wc[:3, 3])[2] == pytest.approx(0.0)
+    np.testing.assert_allclose(T_wc[:3, :3] @ scene.support_plane_normal, [0, 0, 1], atol=1e-12)
+
+
 # ------------------------------------------------------------------------- validation
 
 

@@ -21,7 +21,6 @@ from service.data.model_sampler import (
     manifest_sha256,
     model_sampler_settings,
     sample_model_grasps,
-    view_scene,
     view_seeds,
 )
 from service.errors import InvalidInput
@@ -78,17 +77,14 @@ def test_stored_grasps_are_the_pipelines_collision_free_samples(on_policy: Path)
         expected = []
         for k, view_seed in enumerate(view_seeds(seeds.grasps, 2)):
             view = load_view(on_policy, obj.id, k)
-            points = (view.points.astype(np.float64) + view.T_camera_centroid[:3, 3]).astype(
-                np.float32
-            )
             result = pipeline.generate(
                 GenerateRequest(
-                    points=points,
+                    points=view.points_camera,
                     frame_id="camera",
                     num_samples=SAMPLES,
                     top_k=SAMPLES,
                     seed=view_seed,
-                    scene=view_scene(view),
+                    scene=view.camera_scene(),
                 )
             )
             assert result.collision is not None

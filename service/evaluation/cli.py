@@ -7,6 +7,7 @@
         --trials 20 --workers 2 --seed 0 --out results/DIR
     ffhflow eval-sim report RESULTS... --out docs/evaluation_assets
     ffhflow eval-sim choose-epsilon RESULTS... --model-store model_store --model NAME
+    ffhflow eval-sim compare RESULTS... --method A --method B [--out FILE.md]
 
 ``run`` resumes: objects whose file in ``OUT/objects`` was made with the same settings and
 models are skipped. Exit codes: 0 done; 1 some objects failed (re-run to retry them); 2 bad
@@ -23,7 +24,7 @@ from service.errors import GraspServiceError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``run``, ``report`` and ``choose-epsilon``."""
+    """Register ``run``, ``report``, ``choose-epsilon`` and ``compare``."""
     sub = parser.add_subparsers(dest="eval_command", required=True, metavar="ACTION")
     run = sub.add_parser("run", help="run the benchmark", description="run the benchmark")
     run.add_argument(
@@ -74,6 +75,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     choose.add_argument("--version", default=None, help="default: the latest")
     choose.add_argument("--dry-run", action="store_true", help="print, do not write")
     choose.set_defaults(_action=_choose)
+
+    compare = sub.add_parser(
+        "compare",
+        help="two methods trial by trial on the same scenes (McNemar, evaluator AUROC)",
+        description="two methods trial by trial on the same scenes (McNemar, evaluator AUROC)",
+    )
+    compare.add_argument("results", nargs="+", type=Path, help="results files (merged)")
+    compare.add_argument("--method", action="append", required=True, help="exactly two: A then B")
+    compare.add_argument(
+        "--variant",
+        action="append",
+        default=None,
+        help="ranking of each method, in --method order (default: the served one; e.g. "
+        "eps=0.9, evaluator, no_ranking)",
+    )
+    compare.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
+    compare.set_defaults(_action=_compare)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -157,6 +175,30 @@ def _choose(args: argparse.Namespace) -> int:
         sources=[str(p) for p in args.results],
     )
     sys.stdout.write(f"epsilon {choice.epsilon:.1f} written to {path}\n")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from service.evaluation.compare import compare_markdown
+    from service.evaluation.runner import load_results
+
+    if len(args.method) != 2:
+        sys.stderr.write(f"--method: give exactly two methods, got {len(args.method)}\n")
+        return 2
+    variants = args.variant or ["default", "default"]
+    if len(variants) != 2:
+        sys.stderr.write(f"--variant: give one per method (two), got {len(variants)}\n")
+        return 2
+    results = [load_results(path) for path in args.results]
+    try:
+        text = compare_markdown(results, args.method[0], args.method[1], (variants[0], variants[1]))
+    except ValueError as error:
+        sys.stderr.write(f"ffhflow eval-sim compare: {error}\n")
+        return 2
+    sys.stdout.write(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
     return 0
 
 

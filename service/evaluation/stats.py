@@ -105,3 +105,31 @@ def spearman(x: Sequence[float] | Float64Array, y: Sequence[float] | Float64Arra
     ra, rb = ra - ra.mean(), rb - rb.mean()
     denominator = math.sqrt(float(ra @ ra) * float(rb @ rb))
     return float(ra @ rb / denominator) if denominator > 0 else math.nan
+
+
+def mcnemar_exact(a_only: int, b_only: int) -> float:
+    """Exact two-sided McNemar p-value of paired binary outcomes.
+
+    ``a_only``/``b_only``: the discordant pairs (only the first / only the second succeeded).
+    Under the null each discordant pair goes either way with probability 1/2, so the p-value
+    is twice the binomial tail of the smaller count, capped at 1 (1.0 with no discordant
+    pair).
+
+    Examples:
+        >>> mcnemar_exact(0, 0)
+        1.0
+        >>> round(mcnemar_exact(1, 9), 4)
+        0.0215
+
+    Raises:
+        InvalidInput: A negative count.
+    """
+    if a_only < 0 or b_only < 0:
+        raise InvalidInput(
+            f"a_only/b_only: counts must be >= 0, got {a_only}/{b_only}", field="a_only"
+        )
+    n, k = a_only + b_only, min(a_only, b_only)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)

@@ -1,0 +1,166 @@
+"""eval-sim compare: McNemar counts, paired evaluator AUROC, and the committed runs' numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from scipy.stats import binomtest
+
+from service.cli import main
+from service.errors import InvalidInput
+from service.evaluation.compare import compare, compare_markdown
+from service.evaluation.stats import mcnemar_exact
+
+REPO = Path(__file__).resolve().parents[2]
+RESULTS = REPO / "results"
+
+
+@pytest.mark.parametrize(("a_only", "b_only"), [(1, 9), (20, 39), (29, 28), (0, 7), (12, 12)])
+def test_mcnemar_exact_is_the_two_sided_binomial_test(a_only, b_only):
+    expected = binomtest(a_only, a_only + b_only, 0.5).pvalue
+    assert mcnemar_exact(a_only, b_only) == pytest.approx(expected, rel=1e-12)
+    assert mcnemar_exact(b_only, a_only) == mcnemar_exact(a_only, b_only)
+
+
+def test_mcnemar_exact_edges():
+    assert mcnemar_exact(0, 0) == 1.0
+    with pytest.raises(InvalidInput, match="a_only"):
+        mcnemar_exact(-1, 2)
+
+
+def _entry(lifted, probs, grasp_ll, sim, flagged=None):
+    n = len(probs)
+    return {
+        "variants": {"default": {"success": lifted}, "evaluator": {"success": not lifted}},
+        "candidates": {
+            "evaluator_prob": probs,
+            "in_collision": flagged or [False] * n,
+            "grasp_log_likelihood": grasp_ll,
+            "prior_log_likelihood": [0.0 if g is not None else None for g in grasp_ll],
+        },
+        "sim": {str(i): {"label": label} for i, label in sim.items()},
+    }
+
+
+def _record(split, trial, methods, *, set_name=None):
+    return {
+        "set": set_name or split,
+        "split": split,
+        "object": f"{split}_obj",
+        "trial": trial,
+        "seed": 0,
+        "yaw": 0.1 * trial,
+        "methods": methods,
+    }
+
+
+def _results(records, methods=("a", "b")):
+    return {
+        "methods": {m: {} for m in methods},
+        "method_order": list(methods),
+        "records": records,
+        "objects": [],
+    }
+
+
+def test_paired_counts_and_pooled_labels():
+    # One generator, two evaluators: candidates 0..2 are the same (same log-likelihoods) in
+    # different orders. a ranks the lifted one first, b last; the labels come from either run.
+    lls = [-1.0, -2.0, -3.0]
+    records = [
+        _record(
+            "similar",
+            0,
+            {
+                "a": _entry(True, [0.9, 0.2, 0.1], lls, {0: "success"}),
+                "b": _entry(False, [0.1, 0.5, 0.9], lls, {1: "failure", 2: "failure"}),
+            },
+        ),
+        _record(
+            "similar",
+            1,
+            {
+                "a": _entry(True, [0.8, 0.3, 0.6], lls, {0: "success", 1: "collision"}),
+                "b": _entry(True, [0.7, 0.2, 0.4], lls, {2: "failure"}),
+            },
+        ),
+        _record(
+            "novel",
+            0,
+            {
+                # flagged by the pipeline's check: not executable, left out of the AUROC
+                "a": _entry(
+                    False, [0.9, 0.1, 0.2], lls, {0: "success", 1: "failure"}, [True, False, False]
+                ),
+                "b": _entry(True, [0.1, 0.9, 0.2], lls, {2: "failure"}, [True, False, False]),
+            },
+        ),
+    ]
+    rates, quality = compare([_results(records)], "a", "b")
+    by_group = {r.group: r for r in rates}
+    assert (by_group["similar"].a_only, by_group["similar"].b_only) == (1, 0)
+    assert (by_group["novel"].a_only, by_group["novel"].b_only) == (0, 1)
+    assert by_group["all"].a.successes == 2 and by_group["all"].b.successes == 2
+    assert by_group["all"].p_value == 1.0
+    q = {x.group: x for x in quality}
+    assert all(x.paired for x in quality)
+    # similar: trial 0 labels {0: success, 1: failure, 2: failure}, trial 1 {0: success,
+    # 1: collision, 2: failure}: 6 executable candidates, 2 lifted, the same for a and b.
+    assert q["similar"].candidates == (6, 6) and q["similar"].lifted == (2, 2)
+    assert q["similar"].auroc[0] == 1.0  # a scores both lifted ones above every other
+    # b: lifted 0.1 and 0.7 against 0.5, 0.9, 0.2, 0.4: (0 + 3) / 8
+    assert q["similar"].auroc[1] == pytest.approx(3 / 8)
+    assert q["novel"].candidates == (2, 2) and q["novel"].lifted == (0, 0)
+    variant_rates, _ = compare([_results(records)], "a", "b", ("evaluator", "default"))
+    assert {r.group: r.a.successes for r in variant_rates}["similar"] == 0
+
+
+def test_unpaired_when_the_candidates_differ():
+    records = [
+        _record(
+            "similar",
+            0,
+            {
+                "a": _entry(True, [0.9, 0.2], [-1.0, -2.0], {0: "success", 1: "failure"}),
+                "b": _entry(False, [0.3, 0.6], [None, None], {0: "success", 1: "failure"}),
+            },
+        )
+    ]
+    _, quality = compare([_results(records)], "a", "b")
+    assert not quality[0].paired
+    assert quality[0].auroc == (1.0, 0.0)
+    assert "each method's own candidates" in compare_markdown([_results(records)], "a", "b")
+
+
+def test_compare_refuses_methods_that_never_ran_together_or_unknown_variants():
+    records = [_record("similar", 0, {"a": _entry(True, [0.5], [-1.0], {})})]
+    with pytest.raises(ValueError, match="ran both"):
+        compare([_results(records)], "a", "b")
+    both = [_record("similar", 0, {m: _entry(True, [0.5], [-1.0], {}) for m in ("a", "b")})]
+    with pytest.raises(ValueError, match="eps=0.3"):
+        compare([_results(both)], "a", "b", ("eps=0.3", "default"))
+
+
+def test_cli_reproduces_the_documented_lvm4_against_lvm3_test(tmp_path, capsys):
+    """docs/evaluation.md: lvm/4 against lvm/3 at its ε 0.9 on the novel split, 39 won and
+    20 lost trials, McNemar p = 0.018."""
+    out = tmp_path / "compare.md"
+    args = [
+        "eval-sim",
+        "compare",
+        str(RESULTS / "eval_v3_t20.json.gz"),
+        str(RESULTS / "eval_v4_t20.json.gz"),
+        "--method",
+        "ffhflow-lvm@4",
+        "--method",
+        "ffhflow-lvm",
+    ]
+    assert main([*args, "--variant", "default", "--variant", "eps=0.9", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert out.read_text() == text
+    assert "| novel (split) | 400 | 18.5 % | 13.8 % | 39 | 20 | 0.0183 |" in text
+    assert "(paired: the same candidates)" in text
+    assert main([*args, "--variant", "default"]) == 2
+    assert main(args[:6]) == 2  # one method
+    assert main([*args[:-1], "nonexistent"]) == 2

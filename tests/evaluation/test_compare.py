@@ -164,3 +164,22 @@ def test_cli_reproduces_the_documented_lvm4_against_lvm3_test(tmp_path, capsys):
     assert main([*args, "--variant", "default"]) == 2
     assert main(args[:6]) == 2  # one method
     assert main([*args[:-1], "nonexistent"]) == 2
+
+
+def test_the_documented_lvm5_candidate_numbers():
+    """docs/evaluation.md "Candidate lvm/5": paired AUROC 0.690 vs 0.650 on 3,516 candidates,
+    similar 36.2 % vs 32.1 % (40 won, 30 lost)."""
+    from service.evaluation.runner import load_results
+
+    results = [load_results(RESULTS / f"eval_v{v}_t20.json.gz") for v in (4, 5)]
+    rates, quality = compare(results, "ffhflow-lvm@5", "ffhflow-lvm@4")
+    similar = next(r for r in rates if r.group == "similar")
+    assert (similar.a.successes, similar.b.successes, similar.a_only, similar.b_only) == (
+        87,
+        77,
+        40,
+        30,
+    )
+    overall = next(q for q in quality if q.group == "all")
+    assert overall.paired and overall.candidates == (3516, 3516)
+    assert round(overall.auroc[0], 3) == 0.690 and round(overall.auroc[1], 3) == 0.650

@@ -167,7 +167,8 @@ def ranking_quality(
     a label simulated in either run then counts for both. Otherwise each method is measured
     on its own labelled candidates."""
     per_trial = [(_candidates(r, a), _candidates(r, b)) for r in records]
-    paired = bool(per_trial) and all(ca and ca.keys() == cb.keys() for ca, cb in per_trial)
+    # trials without candidates on both sides (no view) do not decide pairing
+    paired = any(ca for ca, _ in per_trial) and all(ca.keys() == cb.keys() for ca, cb in per_trial)
     scores: list[tuple[list[float], list[float]]] = [([], []), ([], [])]
     for ca, cb in per_trial:
         own = [{k: v[2] for k, v in ca.items()}, {k: v[2] for k, v in cb.items()}]

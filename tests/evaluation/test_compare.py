@@ -97,8 +97,10 @@ def test_paired_counts_and_pooled_labels():
             },
         ),
     ]
-    rates, quality = compare([_results(records)], "a", "b")
+    no_view = _record("similar", 2, {"a": {}, "b": {}})  # counts as failed; pairing unaffected
+    rates, quality = compare([_results([*records, no_view])], "a", "b")
     by_group = {r.group: r for r in rates}
+    assert by_group["similar"].a.trials == 3
     assert (by_group["similar"].a_only, by_group["similar"].b_only) == (1, 0)
     assert (by_group["novel"].a_only, by_group["novel"].b_only) == (0, 1)
     assert by_group["all"].a.successes == 2 and by_group["all"].b.successes == 2
@@ -127,7 +129,8 @@ def test_unpaired_when_the_candidates_differ():
             },
         )
     ]
-    _, quality = compare([_results(records)], "a", "b")
+    no_view = _record("similar", 1, {"a": {}, "b": {}})
+    _, quality = compare([_results([*records, no_view])], "a", "b")
     assert not quality[0].paired
     assert quality[0].auroc == (1.0, 0.0)
     assert "each method's own candidates" in compare_markdown([_results(records)], "a", "b")

@@ -23,11 +23,12 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from service.evaluation.report import Rate, merge, success_rate
+from service.evaluation.report import Rate, _by, _sets, merge, success_rate
 from service.evaluation.stats import auroc, mcnemar_exact
 from service.evaluation.variants import DEFAULT
 
 SUCCESS = "success"
+NO_VIEW = "no_view"
 ALL = "all"
 CandidateKey = tuple[str, str, int, float | int, float | None]
 """(set, object, trial, grasp log-likelihood, prior log-likelihood), the two rounded; for a
@@ -65,12 +66,10 @@ class RankingQuality:
 
 def _groups(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Mapping[str, Any]]]]:
     """Each set, then each manifest split that differs from the sets, then all trials."""
-    groups: list[tuple[str, list[Mapping[str, Any]]]] = []
-    sets = list(dict.fromkeys(r["set"] for r in records))
-    for name in sets:
-        groups.append((name, [r for r in records if r["set"] == name]))
+    sets = _sets(records)
+    groups = [(name, _by(records, "set", name)) for name in sets]
     for split in dict.fromkeys(r["split"] for r in records):
-        members = [r for r in records if r["split"] == split]
+        members = _by(records, "split", split)
         if split not in sets or len(members) != len(groups[sets.index(split)][1]):
             groups.append((f"{split} (split)", members))
     groups.append((ALL, list(records)))
@@ -78,7 +77,13 @@ def _groups(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Mappin
 
 
 def _both_ran(records: Iterable[Mapping[str, Any]], a: str, b: str) -> list[Mapping[str, Any]]:
-    return [r for r in records if a in r.get("methods", {}) and b in r.get("methods", {})]
+    """Trials of both methods; a trial without a view (``status`` ``no_view``, no method
+    entries) failed for every method, as the report counts it."""
+    return [
+        r
+        for r in records
+        if r.get("status") == NO_VIEW or (a in r.get("methods", {}) and b in r.get("methods", {}))
+    ]
 
 
 def _lifted(entry: Mapping[str, Any] | None, variant: str) -> bool:
@@ -205,7 +210,9 @@ def compare(
     if not records:
         raise ValueError(f"no trial in these results ran both {a!r} and {b!r}")
     for method, variant in zip((a, b), variants, strict=True):
-        if not any(variant in (r["methods"][method].get("variants") or {}) for r in records):
+        if not any(
+            variant in (r["methods"].get(method, {}).get("variants") or {}) for r in records
+        ):
             raise ValueError(f"{method!r} has no ranking variant {variant!r} in these results")
     groups = _groups(records)
     return (

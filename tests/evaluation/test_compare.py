@@ -97,7 +97,9 @@ def test_paired_counts_and_pooled_labels():
             },
         ),
     ]
-    no_view = _record("similar", 2, {"a": {}, "b": {}})  # counts as failed; pairing unaffected
+    # a trial without a view (the runner's record: no method entries) fails for both, as the
+    # report counts it; it does not decide pairing
+    no_view = {**_record("similar", 2, {}), "status": "no_view"}
     rates, quality = compare([_results([*records, no_view])], "a", "b")
     by_group = {r.group: r for r in rates}
     assert by_group["similar"].a.trials == 3

@@ -33,6 +33,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "service.data.datagen_cli",
         "generate the training dataset: views + simulated heuristic grasps",
     ),
+    "robustness": (
+        "service.data.robustness_cli",
+        "re-execute a dataset's successes under small perturbations (robust labels)",
+    ),
     "eval-sim": (
         "service.evaluation.cli",
         "the simulation benchmark: success rates, ranking ablation, uncertainty analyses",

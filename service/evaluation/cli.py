@@ -8,6 +8,8 @@
     ffhflow eval-sim report RESULTS... --out docs/evaluation_assets
     ffhflow eval-sim choose-epsilon RESULTS... --model-store model_store --model NAME
     ffhflow eval-sim compare RESULTS... --method A --method B [--out FILE.md]
+    ffhflow eval-sim temperature --model NAME@V --to VERSION --grasp-temperature T
+        [--prior-temperature T] [--model-store model_store] [--to-store DIR] [--note TEXT]
 
 ``run`` resumes: objects whose file in ``OUT/objects`` was made with the same settings and
 models are skipped. Exit codes: 0 done; 1 some objects failed (re-run to retry them); 2 bad
@@ -24,7 +26,7 @@ from service.errors import GraspServiceError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``run``, ``report``, ``choose-epsilon`` and ``compare``."""
+    """Register ``run``, ``report``, ``choose-epsilon``, ``compare`` and ``temperature``."""
     sub = parser.add_subparsers(dest="eval_command", required=True, metavar="ACTION")
     run = sub.add_parser("run", help="run the benchmark", description="run the benchmark")
     run.add_argument(
@@ -92,6 +94,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     compare.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
     compare.set_defaults(_action=_compare)
+
+    temperature = sub.add_parser(
+        "temperature",
+        help="derive a model version with other sampling temperatures (same files)",
+        description="derive a model version with other sampling temperatures: the files are "
+        "copied byte for byte, the manifest gets the temperatures and a derived_from entry",
+    )
+    temperature.add_argument("--model", required=True, help="NAME@VERSION (or NAME: latest)")
+    temperature.add_argument("--model-store", type=Path, default=Path("model_store"))
+    temperature.add_argument("--to", required=True, help="the new numeric version")
+    temperature.add_argument(
+        "--to-store", type=Path, default=None, help="store of the new version (default: the same)"
+    )
+    temperature.add_argument("--grasp-temperature", type=float, default=1.0)
+    temperature.add_argument("--prior-temperature", type=float, default=1.0)
+    temperature.add_argument("--note", default=None, help="why (recorded in sampling.tuned)")
+    temperature.set_defaults(_action=_temperature)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -175,6 +194,32 @@ def _choose(args: argparse.Namespace) -> int:
         sources=[str(p) for p in args.results],
     )
     sys.stdout.write(f"epsilon {choice.epsilon:.1f} written to {path}\n")
+    return 0
+
+
+def _temperature(args: argparse.Namespace) -> int:
+    from typing import Any
+
+    from service.evaluation.manifest_edit import derive_version
+    from service.evaluation.methods import method_directory
+
+    source = method_directory(args.model, args.model_store)
+    target = (args.to_store or args.model_store) / source.parent.name / args.to
+
+    def edit(data: dict[str, Any]) -> None:
+        block: dict[str, Any] = {
+            "prior_temperature": args.prior_temperature,
+            "grasp_temperature": args.grasp_temperature,
+        }
+        if args.note:
+            block["tuned"] = {"note": args.note}
+        data["sampling"] = block
+
+    path = derive_version(source, target, edit, changed="sampling")
+    sys.stdout.write(
+        f"{path}: prior temperature {args.prior_temperature:g}, grasp temperature "
+        f"{args.grasp_temperature:g} (files of {source})\n"
+    )
     return 0
 
 

@@ -1,4 +1,5 @@
-"""Edit one block of an exported ``manifest.json`` safely (ε, uncertainty calibration).
+"""Edit one block of an exported ``manifest.json`` safely (ε, uncertainty calibration), or
+derive a new version with one block changed (sampling temperatures).
 
 ``manifest.json`` is not in its own checksum list (``files`` covers the graphs and the basis),
 so editing a descriptive block keeps the checksums valid. The edited manifest is validated
@@ -58,3 +59,52 @@ def rewrite_manifest(directory: Path, edit: Callable[[dict[str, Any]], None]) ->
     temporary.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     os.replace(temporary, path)
     return path
+
+
+def derive_version(
+    source: Path, target: Path, edit: Callable[[dict[str, Any]], None], *, changed: str
+) -> Path:
+    """A new model version ``target`` (``<store>/<name>/<version>``) that is ``source`` with
+    one manifest block edited: every listed file is verified against the source manifest and
+    copied byte for byte (git stores it once), the manifest gets the new version, a
+    ``derived_from`` entry (source version, its manifest's sha256, ``changed``) and ``edit``,
+    and is validated before it is written. Nothing is left behind on failure.
+
+    Raises:
+        InvalidInput: ``target`` exists, names another model, or the edit does not validate.
+        ModelLoadError: A source file fails its checksum.
+    """
+    import hashlib
+    import shutil
+
+    source, target = Path(source), Path(target)
+    if target.exists():
+        raise InvalidInput(f"to: {target} exists (versions are immutable)", field="to")
+    if not target.name.isdigit() or target.name.startswith("0"):
+        raise InvalidInput(f"to: version {target.name!r} is not a numeric version", field="to")
+    raw = (source / MANIFEST_FILE).read_bytes()
+    data: dict[str, Any] = json.loads(raw)
+    manifest = parse_manifest(data)
+    if target.parent.name != manifest.name:
+        raise InvalidInput(f"to: {target} is not a version folder of {manifest.name!r}", field="to")
+    verify_files(source, manifest)
+    data["version"] = target.name
+    data["derived_from"] = {
+        "version": f"{manifest.name}/{manifest.version}",
+        "manifest_sha256": hashlib.sha256(raw).hexdigest(),
+        "changed": [changed],
+    }
+    edit(data)
+    parse_manifest(data)
+    staging = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    staging.mkdir(parents=True)
+    try:
+        for name in manifest.files:
+            shutil.copyfile(source / name, staging / name)
+        (staging / MANIFEST_FILE).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        verify_files(staging, parse_manifest(data))
+        os.replace(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return target / MANIFEST_FILE

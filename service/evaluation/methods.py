@@ -238,6 +238,8 @@ class PipelineMethod:
             num_samples,
             latent_dim=pipe.latent_dim,
             flow_dim=pipe.param.flow_dim,
+            prior_temperature=pipe.sampling.prior_temperature,
+            grasp_temperature=pipe.sampling.grasp_temperature,
         )
         flows = flows.take(flows.finite())
         assert flows.latent_log_prob is not None

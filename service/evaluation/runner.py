@@ -138,6 +138,11 @@ def describe_methods(names: Sequence[str], model_store: str | Path) -> dict[str,
             "size": manifest.model.size,
             "training_placeholder": bool((manifest.training or {}).get("placeholder", False)),
         }
+        if not manifest.sampling.is_default:  # absent at 1.0, so older runs keep their digest
+            described[name]["sampling"] = {
+                "prior_temperature": manifest.sampling.prior_temperature,
+                "grasp_temperature": manifest.sampling.grasp_temperature,
+            }
     return described
 
 

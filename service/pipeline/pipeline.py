@@ -377,6 +377,8 @@ class GraspPipeline:
             and manifest.graphs["evaluator"].width("pose") == decoding.POSE_AND_JOINTS
         )
         self.has_likelihood = self.kind != "cvae"
+        # Generate-time noise temperatures of the flows (the cVAE decoder's noise is not tempered).
+        self.sampling = manifest.sampling
         self.default_epsilon = self._usable_epsilon(float(manifest.ranking.epsilon))
         block = manifest.uncertainty
         self.object_calibration: uncertainty.Calibration | None = None
@@ -478,6 +480,8 @@ class GraspPipeline:
             latent_dim=self.latent_dim,
             flow_dim=self.param.flow_dim,
             timings=timer.ms,
+            prior_temperature=self.sampling.prior_temperature,
+            grasp_temperature=self.sampling.grasp_temperature,
         )
         with timer.stage("decode"):
             finite = flows.finite()

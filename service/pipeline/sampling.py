@@ -6,6 +6,12 @@ and the grasp noise come from two independent streams spawned from one seed, so 
 reproduces a request exactly and the first K samples of a larger request equal those of a
 request for K (each stream fills its rows in order).
 
+A model's manifest may set sampling *temperatures* (``sampling.prior_temperature`` /
+``grasp_temperature``, default 1): the noise rows are multiplied by them before the flows map
+them, which concentrates the samples near the flows' modes. The returned log-densities are
+the flows' exact densities of the samples produced (a flow's log p(x) does not depend on how
+its base noise was drawn).
+
 FFHFlow-lvm: ``prior_sample`` (feature, noise) -> latents z, log p(z | x); ``grasp_sample``
 (z, noise) -> encoded grasps, log p(g | z). FFHFlow-cnf: ``grasp_sample`` (feature, noise) ->
 grasps, log p(g | x); it has no latents.
@@ -148,6 +154,16 @@ def sample_cvae(
     return out["rotation"], out["translation"], out["joints"]
 
 
+def _tempered(noise: Float32Array, temperature: float) -> Float32Array:
+    """``noise`` scaled by ``temperature`` (float32; the same array when it is 1)."""
+    if temperature == 1.0:
+        return noise
+    if not temperature > 0.0:
+        raise InvalidInput(f"temperature: must be > 0, got {temperature!r}", field="temperature")
+    scaled: Float32Array = noise * np.float32(temperature)
+    return scaled
+
+
 def sample_flows(
     graphs: GraphRunner,
     feature: Float32Array,
@@ -157,6 +173,8 @@ def sample_flows(
     latent_dim: int | None,
     flow_dim: int,
     timings: dict[str, float] | None = None,
+    prior_temperature: float = 1.0,
+    grasp_temperature: float = 1.0,
 ) -> FlowSamples:
     """K samples of the model: lvm when ``latent_dim`` is given, else cnf.
 
@@ -168,18 +186,23 @@ def sample_flows(
         latent_dim: Width of z (lvm), or None (cnf: the feature is the Grasp Flow's context).
         flow_dim: Width of the encoded grasps.
         timings: If given, receives ``prior_flow`` and ``grasp_flow`` wall times [ms].
+        prior_temperature: Scale of the Prior Flow's noise rows (the manifest's
+            ``sampling``); 1.0 draws from the trained distribution.
+        grasp_temperature: Scale of the Grasp Flow's noise rows.
     """
     clock = time.perf_counter
+    grasp_noise = _tempered(noise.grasp(num_samples, flow_dim), grasp_temperature)
     if latent_dim is None:
         start = clock()
-        grasps, log_pg = sample_grasps(graphs, feature, noise.grasp(num_samples, flow_dim))
+        grasps, log_pg = sample_grasps(graphs, feature, grasp_noise)
         if timings is not None:
             timings["grasp_flow"] = (clock() - start) * 1e3
         return FlowSamples(grasps=grasps, grasp_log_prob=log_pg)
     start = clock()
-    prior = sample_latents(graphs, feature, noise.prior(num_samples, latent_dim))
+    prior_noise = _tempered(noise.prior(num_samples, latent_dim), prior_temperature)
+    prior = sample_latents(graphs, feature, prior_noise)
     middle = clock()
-    grasps, log_pg = sample_grasps(graphs, prior.latents, noise.grasp(num_samples, flow_dim))
+    grasps, log_pg = sample_grasps(graphs, prior.latents, grasp_noise)
     if timings is not None:
         timings["prior_flow"] = (middle - start) * 1e3
         timings["grasp_flow"] = (clock() - middle) * 1e3

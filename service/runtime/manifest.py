@@ -172,6 +172,24 @@ class RankingEntry(_Block):
     placeholder: bool = False
 
 
+class SamplingEntry(_Block):
+    """Temperatures of the flows' base noise at generate time: each standard-normal noise row
+    is multiplied by its temperature before the flow maps it (1.0 = the trained
+    distribution; below 1 = samples nearer each flow's modes, fewer in its tails). The
+    log-densities the flows return stay exact for the samples they produce. Absent from
+    older manifests: 1.0 and 1.0."""
+
+    prior_temperature: float = Field(default=1.0, gt=0.0, le=2.0)
+    """Scale of the Prior Flow's noise (``prior_sample.noise``): the spread over latents."""
+    grasp_temperature: float = Field(default=1.0, gt=0.0, le=2.0)
+    """Scale of the Grasp Flow's noise (``grasp_sample.noise``): the spread of the grasps
+    decoded from one latent (lvm) or the whole spread (cnf)."""
+
+    @property
+    def is_default(self) -> bool:
+        return self.prior_temperature == 1.0 and self.grasp_temperature == 1.0
+
+
 class UncertaintyEntry(_Block):
     """Percentiles of the log-densities on in-distribution validation views."""
 
@@ -221,6 +239,7 @@ class ModelManifest(_Block):
     hand: HandEntry
     training: dict[str, Any] | None = None
     ranking: RankingEntry
+    sampling: SamplingEntry = SamplingEntry()
     uncertainty: UncertaintyEntry = UncertaintyEntry()
     files: dict[str, str]
 

@@ -286,13 +286,23 @@ def load_grasp_table(
     *,
     joint_names: Sequence[str] = JOINT_NAMES_15,
     extra: Sequence[Path] = (),
+    min_robustness: float | None = None,
 ) -> GraspTable:
     """Read the ``grasps.npz`` of ``object_ids`` (each once), keeping executed grasps only.
 
     ``extra``: further datasets of the same object set (:func:`check_extra_grasps`) whose
     executed grasps of these objects are appended to ``root``'s (e.g. on-policy grasps
     sampled by a model, docs/data.md); objects they lack contribute nothing from them.
+
+    ``min_robustness``: keep only ``root``'s successes whose robust fraction (the share of
+    their perturbed copies that also lifted, ``ffhflow robustness``) is at least this; the
+    others are dropped, not relabelled. ``extra``'s grasps are not filtered.
+
+    Raises:
+        InvalidInput: ``min_robustness`` is set and an object has no ``robustness.npz``.
     """
+    from service.data.robustness import robust_positive_rows
+
     poses: list[Float64Array] = []
     joints: list[Float64Array] = []
     success: list[np.ndarray] = []
@@ -304,10 +314,15 @@ def load_grasp_table(
         sources = [root, *(path for path, ids in extra_ids if object_id in ids)]
         start = count
         is_success_parts = []
-        for source in sources:
+        for index, source in enumerate(sources):
             grasps = load_object_grasps(source, object_id)
             label = np.asarray(grasps.label)
-            keep = np.flatnonzero((label == SUCCESS) | (label == FAILURE))
+            executed = (label == SUCCESS) | (label == FAILURE)
+            if min_robustness is not None and index == 0:  # root's own grasps only
+                fragile = label == SUCCESS
+                fragile[robust_positive_rows(root, object_id, min_robustness)] = False
+                executed &= ~fragile
+            keep = np.flatnonzero(executed)
             kept = grasps.grasps[keep]
             poses.append(kept.as_matrices())
             joints.append(kept.joints_in_order(joint_names))

@@ -116,6 +116,9 @@ class TrainOptions:
             ``data``'s, object by object (views and the BPS cache stay ``data``'s): e.g. the
             on-policy grasps of ``ffhflow datagen --sampler-model``. Their digests join the
             resume check and the checkpoint metadata.
+        min_robustness: Train on ``data``'s successes whose robust fraction (``ffhflow
+            robustness``) is at least this only (None: all); recorded in the resume check
+            and the checkpoint metadata.
     """
 
     data: Path
@@ -137,6 +140,7 @@ class TrainOptions:
     progress: bool = True
     init_from: Path | None = None
     extra_grasps: tuple[Path, ...] = ()
+    min_robustness: float | None = None
 
 
 @dataclass
@@ -185,14 +189,17 @@ def make_datasets(
     *,
     seed: int,
     extra_grasps: Sequence[Path] = (),
+    min_robustness: float | None = None,
 ) -> tuple[Dataset, Dataset]:
     """The training (``train``) and validation (``similar``) example sets of the model
-    (``extra_grasps``: see :attr:`TrainOptions.extra_grasps`)."""
+    (``extra_grasps``, ``min_robustness``: see :class:`TrainOptions`)."""
     wanted = {TRAIN_SPLIT, VALIDATION_SPLIT}
     objects = [o for o, s in zip(cache.object_ids, cache.splits, strict=True) if s in wanted]
     param = getattr(model, "param", None)
     joint_names = param.joint_names if param is not None else JOINT_NAMES_15
-    table = load_grasp_table(data, objects, joint_names=joint_names, extra=extra_grasps)
+    table = load_grasp_table(
+        data, objects, joint_names=joint_names, extra=extra_grasps, min_robustness=min_robustness
+    )
     if isinstance(model, Evaluator):
         hard = model.config.hard_negatives
         return (
@@ -491,6 +498,8 @@ class _Run:
         }
         if extra_shas:  # absent otherwise, so runs from before the option still resume
             self.expected["extra_grasps_digests"] = extra_shas
+        if options.min_robustness is not None:  # likewise
+            self.expected["min_robustness"] = options.min_robustness
         if payload is not None:
             _check_resumable(payload, self.expected, self.last_path)
         cache = build_bps_cache(
@@ -503,7 +512,12 @@ class _Run:
         )
         self.model = build_model(config)
         self.train_set, self.val_set = make_datasets(
-            self.model, cache, options.data, seed=options.seed, extra_grasps=options.extra_grasps
+            self.model,
+            cache,
+            options.data,
+            seed=options.seed,
+            extra_grasps=options.extra_grasps,
+            min_robustness=options.min_robustness,
         )
         if len(self.train_set) == 0:
             raise ValueError(f"{options.data}: no {config.kind} examples in split {TRAIN_SPLIT!r}")
@@ -542,6 +556,8 @@ class _Run:
                 f"{Path(path).resolve().name}@{sha[:12]}"
                 for path, sha in zip(options.extra_grasps, extra_shas, strict=True)
             ]
+        if options.min_robustness is not None:
+            self.metadata["min_robustness"] = options.min_robustness
         if payload is not None:  # a resumed warm start keeps its provenance
             initialised_from = json.loads(payload.get("metadata", "{}")).get("init_from")
         if initialised_from is not None:

@@ -5,6 +5,7 @@
                   [--val-every N] [--ckpt-every N] [--log-every N] [--val-examples N]
                   [--cache-dir DIR] [--workers W] [--basis FILE] [--no-resume]
                   [--evaluator-joints] [--init-from CKPT] [--extra-grasps DIR ...]
+                  [--min-robustness R]
 
 Running the same command again with the same ``--out`` resumes from ``last.pt``. torch is
 imported only when the command runs, so ``ffhflow --help`` works without the ``train`` extra.
@@ -67,6 +68,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="start a new run from this checkpoint's weights (fresh optimiser and schedule)",
+    )
+    parser.add_argument(
+        "--min-robustness",
+        type=float,
+        default=None,
+        metavar="R",
+        help="train on --data's successes whose robust fraction (`ffhflow robustness`) is at "
+        "least R only (e.g. 0.5); the others are dropped",
     )
     parser.add_argument(
         "--extra-grasps",
@@ -160,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         log_every=args.log_every,
         init_from=args.init_from,
         extra_grasps=tuple(args.extra_grasps),
+        min_robustness=args.min_robustness,
         val_examples=args.val_examples,
         cache_dir=args.cache_dir,
         workers=args.workers,

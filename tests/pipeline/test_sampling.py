@@ -135,3 +135,52 @@ def test_finite_mask_and_take():
     assert mask.tolist() == [True, False, False]
     kept = samples.take(mask)
     assert len(kept) == 1 and kept.latents is not None and kept.latents.shape == (1, 2)
+
+
+def test_temperatures_scale_the_noise_rows(lvm_pipeline, feature):
+    def run(**temperatures):
+        return sample_flows(
+            lvm_pipeline.graphs,
+            feature,
+            NoiseSource(4),
+            20,
+            latent_dim=TINY_LATENT,
+            flow_dim=136,
+            **temperatures,
+        )
+
+    plain, explicit = run(), run(prior_temperature=1.0, grasp_temperature=1.0)
+    np.testing.assert_array_equal(plain.grasps, explicit.grasps)
+    cooled = run(prior_temperature=0.7, grasp_temperature=0.5)
+    # exactly the two stages run by hand on the scaled noise rows
+    noise = NoiseSource(4)
+    prior = sample_latents(
+        lvm_pipeline.graphs, feature, noise.prior(20, TINY_LATENT) * np.float32(0.7)
+    )
+    grasps, log_pg = sample_grasps(
+        lvm_pipeline.graphs, prior.latents, noise.grasp(20, 136) * np.float32(0.5)
+    )
+    np.testing.assert_array_equal(cooled.latents, prior.latents)
+    np.testing.assert_array_equal(cooled.grasps, grasps)
+    np.testing.assert_array_equal(cooled.grasp_log_prob, log_pg)
+    assert not np.array_equal(cooled.grasps, plain.grasps)
+    # the returned log-density is still the flow's exact density of what it produced
+    density = grasp_log_prob(lvm_pipeline.graphs, cooled.latents, cooled.grasps)
+    np.testing.assert_allclose(density, cooled.grasp_log_prob, rtol=1e-4, atol=1e-2)
+    # cooler noise: samples nearer the flows' modes, i.e. denser on average
+    assert cooled.grasp_log_prob.mean() > plain.grasp_log_prob.mean()
+
+
+@pytest.mark.parametrize("temperature", [0.0, -0.5, float("nan")])
+def test_bad_temperature_names_the_field(lvm_pipeline, feature, temperature):
+    with pytest.raises(InvalidInput) as info:
+        sample_flows(
+            lvm_pipeline.graphs,
+            feature,
+            NoiseSource(0),
+            3,
+            latent_dim=TINY_LATENT,
+            flow_dim=136,
+            grasp_temperature=temperature,
+        )
+    assert info.value.field == "temperature"

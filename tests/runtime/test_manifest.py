@@ -81,6 +81,8 @@ def test_unknown_extra_keys_are_kept(raw):
         ({"files__encoder.onnx": DELETE}, "encoder.onnx"),
         ({"bps__sha256": "0" * 64}, "bps"),
         ({"ranking__epsilon": 1.5}, "ranking.epsilon"),
+        ({"sampling": {"grasp_temperature": 0.0}}, "sampling.grasp_temperature"),
+        ({"sampling": {"prior_temperature": 3.0}}, "sampling.prior_temperature"),
         ({"model__type": "gan"}, "model.type"),
         ({"grasp_parameterisation": None}, "grasp_parameterisation"),
         ({"grasp_parameterisation__num_frequencies": 4}, "flow_dim"),
@@ -111,6 +113,16 @@ def test_calibration_block(raw):
     manifest = parse_manifest(edited(raw, uncertainty=block))
     assert manifest.uncertainty.object_calibrated
     assert manifest.uncertainty.ood_threshold_percentile == 10.0
+
+
+def test_sampling_block_defaults_to_the_trained_distribution(raw):
+    assert "sampling" not in raw  # the exporter writes none: older manifests read as 1.0
+    default = parse_manifest(raw).sampling
+    assert (default.prior_temperature, default.grasp_temperature) == (1.0, 1.0)
+    assert default.is_default
+    cooled = parse_manifest(edited(raw, sampling={"grasp_temperature": 0.5})).sampling
+    assert (cooled.prior_temperature, cooled.grasp_temperature) == (1.0, 0.5)
+    assert not cooled.is_default
 
 
 def test_not_a_mapping():

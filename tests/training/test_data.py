@@ -260,3 +260,43 @@ def test_extra_grasps_of_another_object_set_are_refused(tmp_path):
         td.check_extra_grasps(SAMPLE, [other])
     with pytest.raises(ValueError, match="no dataset.json"):
         td.check_extra_grasps(SAMPLE, [tmp_path / "nothing"])
+
+
+def test_min_robustness_keeps_the_robust_successes_only(tmp_path, cache, table):
+    import shutil
+
+    from service.data.datagen import object_folder, write_npz
+    from service.data.robustness import ROBUSTNESS_FILE
+    from service.errors import InvalidInput
+
+    root = Path(shutil.copytree(SAMPLE, tmp_path / "dataset"))
+    objects = sorted(set(cache.object_ids))
+    with pytest.raises(InvalidInput, match="ffhflow robustness"):
+        td.load_grasp_table(root, objects, min_robustness=0.5)
+    expected = {}
+    for object_id in objects:
+        label = np.asarray(load_object_grasps(root, object_id).label)
+        success = np.flatnonzero(label == 0)
+        # copies alternate: success i lifted i % 3 of its 2 copies (0, 1 or 2)
+        lifted = np.array([[k < i % 3 for k in range(2)] for i in range(len(success))])
+        write_npz(
+            object_folder(root, object_id) / ROBUSTNESS_FILE,
+            {
+                "grasp_index": success.astype(np.int64),
+                "lifted": lifted.reshape(len(success), 2),
+                "settings_digest": np.array("test"),
+            },
+        )
+        expected[object_id] = [int(s) for i, s in enumerate(success) if i % 3 >= 1]
+    filtered = td.load_grasp_table(root, objects, min_robustness=0.5)
+    everything = td.load_grasp_table(root, objects, min_robustness=0.0)
+    for object_id in objects:
+        assert len(everything.positives[object_id]) == len(table.positives[object_id])
+        assert len(filtered.positives[object_id]) == len(expected[object_id])
+        # the fragile successes are dropped, not turned into failures
+        assert len(filtered.failures[object_id]) == len(table.failures[object_id])
+        stored = load_object_grasps(root, object_id).grasps.as_matrices()
+        np.testing.assert_array_equal(
+            filtered.T_object_palm[filtered.positives[object_id]], stored[expected[object_id]]
+        )
+    assert sum(map(len, expected.values())) < sum(map(len, table.positives.values()))

@@ -67,7 +67,8 @@ def derive_version(
     """A new model version ``target`` (``<store>/<name>/<version>``) that is ``source`` with
     one manifest block edited: every listed file is verified against the source manifest and
     copied byte for byte (git stores it once), the manifest gets the new version, a
-    ``derived_from`` entry (source version, its manifest's sha256, ``changed``) and ``edit``,
+    ``derived_from`` entry (source version, its manifest's sha256, no ``replaced`` graph,
+    ``changed``) and ``edit``,
     and is validated before it is written. Nothing is left behind on failure.
 
     Raises:
@@ -92,6 +93,7 @@ def derive_version(
     data["derived_from"] = {
         "version": f"{manifest.name}/{manifest.version}",
         "manifest_sha256": hashlib.sha256(raw).hexdigest(),
+        "replaced": [],  # no graph replaced (the key export --generator-from writes)
         "changed": [changed],
     }
     edit(data)

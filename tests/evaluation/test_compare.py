@@ -188,3 +188,25 @@ def test_the_documented_lvm5_candidate_numbers():
     overall = next(q for q in quality if q.group == "all")
     assert overall.paired and overall.candidates == (3516, 3516)
     assert round(overall.auroc[0], 3) == 0.690 and round(overall.auroc[1], 3) == 0.650
+
+
+def test_the_documented_grasp_temperature_numbers():
+    """docs/evaluation.md "Sampling temperature": lvm/7 (lvm/4 at grasp temperature 0.5)
+    against lvm/4 on the same 640 scenes, and the similar-only sweep that chose 0.5."""
+    from service.evaluation.runner import load_results
+
+    v4, v7 = (load_results(RESULTS / f"eval_v{v}_t20.json.gz") for v in (4, 7))
+    rates, _ = compare([v4, v7], "ffhflow-lvm@7", "ffhflow-lvm@4")
+    by_group = {r.group: r for r in rates}
+    expected = {"similar": (98, 77, 43, 22), "novel (split)": (89, 74, 60, 45)}
+    expected["all"] = (187, 151, 103, 67)
+    for group, counts in expected.items():
+        row = by_group[group]
+        assert (row.a.successes, row.b.successes, row.a_only, row.b_only) == counts, group
+    assert round(by_group["all"].p_value, 4) == 0.0071
+    # the sweep on similar: grasp temperature 0.3, 0.7, and prior 0.7 with grasp 0.5
+    for version, successes in ((8, 85), (9, 83), (10, 78)):
+        sweep = load_results(RESULTS / f"eval_v{version}_similar_t20.json.gz")
+        rows, _ = compare([v4, sweep], f"ffhflow-lvm@{version}", "ffhflow-lvm@4")
+        similar = next(r for r in rows if r.group == "similar")
+        assert (similar.a.successes, similar.a.trials) == (successes, 240), version

@@ -37,6 +37,7 @@ def test_derived_version_copies_the_files_and_samples_cooler(tiny_store, tmp_pat
     raw = json.loads((derived / "manifest.json").read_text())
     assert raw["derived_from"]["version"] == f"{LVM_NAME}/1"
     assert raw["derived_from"]["changed"] == ["sampling"]
+    assert raw["derived_from"]["replaced"] == []
     assert raw["sampling"]["tuned"] == {"note": "test"}
     registry = ModelStore(store, version_policy="all")
     registry.load()

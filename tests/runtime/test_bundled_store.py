@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "4"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
+    assert {("ffhflow-lvm", "7"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 
@@ -38,6 +38,15 @@ def test_bundled_flows_are_calibrated_and_the_files_small(store: ModelStore) -> 
             assert info.calibration is not None and not info.calibration.placeholder, info.name
     for path in (ROOT / "model_store").rglob("*"):
         assert not path.is_file() or path.stat().st_size <= 50 * 2**20, path  # the store's limit
+
+
+def test_the_default_lvm_samples_at_its_chosen_grasp_temperature(store: ModelStore) -> None:
+    """lvm/7 is lvm/4's files with the Grasp Flow's noise at temperature 0.5
+    (docs/evaluation.md, "Sampling temperature"); lvm/4 stays in the store for rollback."""
+    info, pipeline = store.get(None, None)
+    assert (info.name, info.version) == ("ffhflow-lvm", "7")
+    assert pipeline.sampling.grasp_temperature == 0.5
+    assert pipeline.sampling.prior_temperature == 1.0
 
 
 def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:
@@ -56,9 +65,10 @@ def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:
 
 
 def test_a_derived_version_matches_its_source() -> None:
-    """``ffhflow-lvm/4`` is lvm/3 with a new evaluator (``export --generator-from``): its
-    manifest names the source by its manifest's sha256, and every file it did not replace
-    is the source's."""
+    """``ffhflow-lvm/4`` is lvm/3 with a new evaluator (``export --generator-from``) and
+    ``ffhflow-lvm/7`` is lvm/4 with sampling temperatures (``eval-sim temperature``): each
+    manifest names its source by the source manifest's sha256, and every file it did not
+    replace is the source's."""
     import hashlib
     import json
 
@@ -74,6 +84,8 @@ def test_a_derived_version_matches_its_source() -> None:
         assert hashlib.sha256(source_bytes).hexdigest() == source["manifest_sha256"]
         source_files = json.loads(source_bytes)["files"]
         replaced = {manifest["graphs"][name]["file"] for name in source["replaced"]}
+        if not replaced:  # only manifest blocks changed (eval-sim temperature)
+            assert source["changed"] and manifest["files"] == source_files
         for name, digest in manifest["files"].items():
             assert (digest == source_files[name]) == (name not in replaced), name
-    assert derived >= 1
+    assert derived >= 2

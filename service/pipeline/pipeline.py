@@ -377,7 +377,7 @@ class GraspPipeline:
             and manifest.graphs["evaluator"].width("pose") == decoding.POSE_AND_JOINTS
         )
         self.has_likelihood = self.kind != "cvae"
-        # Generate-time noise temperatures of the flows (the cVAE decoder's noise is not tempered).
+        # Generate-time noise temperatures (the cVAE's latent takes prior_temperature).
         self.sampling = manifest.sampling
         self.default_epsilon = self._usable_epsilon(float(manifest.ranking.epsilon))
         block = manifest.uncertainty
@@ -461,9 +461,10 @@ class GraspPipeline:
         if self.cvae_latent_dim is not None:
             latent_dim = self.cvae_latent_dim
             with timer.stage("cvae"):
-                grasps = sampling.sample_cvae(
-                    self.graphs, cloud.bps, noise.prior(valid.num_samples, latent_dim)
+                latent = sampling.tempered(
+                    noise.prior(valid.num_samples, latent_dim), self.sampling.prior_temperature
                 )
+                grasps = sampling.sample_cvae(self.graphs, cloud.bps, latent)
             with timer.stage("decode"):
                 decoded = decoding.decode_cvae(*grasps, frame_id=self.param.frame_id)
                 if len(decoded) == 0:

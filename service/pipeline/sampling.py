@@ -154,7 +154,7 @@ def sample_cvae(
     return out["rotation"], out["translation"], out["joints"]
 
 
-def _tempered(noise: Float32Array, temperature: float) -> Float32Array:
+def tempered(noise: Float32Array, temperature: float) -> Float32Array:
     """``noise`` scaled by ``temperature`` (float32; the same array when it is 1)."""
     if temperature == 1.0:
         return noise
@@ -191,7 +191,7 @@ def sample_flows(
         grasp_temperature: Scale of the Grasp Flow's noise rows.
     """
     clock = time.perf_counter
-    grasp_noise = _tempered(noise.grasp(num_samples, flow_dim), grasp_temperature)
+    grasp_noise = tempered(noise.grasp(num_samples, flow_dim), grasp_temperature)
     if latent_dim is None:
         start = clock()
         grasps, log_pg = sample_grasps(graphs, feature, grasp_noise)
@@ -199,7 +199,7 @@ def sample_flows(
             timings["grasp_flow"] = (clock() - start) * 1e3
         return FlowSamples(grasps=grasps, grasp_log_prob=log_pg)
     start = clock()
-    prior_noise = _tempered(noise.prior(num_samples, latent_dim), prior_temperature)
+    prior_noise = tempered(noise.prior(num_samples, latent_dim), prior_temperature)
     prior = sample_latents(graphs, feature, prior_noise)
     middle = clock()
     grasps, log_pg = sample_grasps(graphs, prior.latents, grasp_noise)

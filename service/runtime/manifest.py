@@ -180,10 +180,11 @@ class SamplingEntry(_Block):
     older manifests: 1.0 and 1.0."""
 
     prior_temperature: float = Field(default=1.0, gt=0.0, le=2.0)
-    """Scale of the Prior Flow's noise (``prior_sample.noise``): the spread over latents."""
+    """Scale of the Prior Flow's noise (``prior_sample.noise``): the spread over latents; for
+    the cVAE, of its N(0, I) latent (``cvae_sample.noise``)."""
     grasp_temperature: float = Field(default=1.0, gt=0.0, le=2.0)
     """Scale of the Grasp Flow's noise (``grasp_sample.noise``): the spread of the grasps
-    decoded from one latent (lvm) or the whole spread (cnf)."""
+    decoded from one latent (lvm) or the whole spread (cnf); unused by the cVAE."""
 
     @property
     def is_default(self) -> bool:

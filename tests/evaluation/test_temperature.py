@@ -67,3 +67,40 @@ def test_derive_refusals_leave_nothing_behind(tiny_store, tmp_path, capsys):
     assert _derive(store, "--to", "3", "--grasp-temperature", "0") == 2
     assert "grasp_temperature" in capsys.readouterr().err
     assert sorted(p.name for p in (store / LVM_NAME).iterdir()) == ["1"]
+
+
+class _Recorder:
+    """A GraphRunner that records the feeds of every run (and runs the real graphs)."""
+
+    def __init__(self, inner):
+        self.inner, self.feeds = inner, {}
+
+    def run(self, name, feeds):
+        self.feeds[name] = {k: np.array(v) for k, v in feeds.items()}
+        return self.inner.run(name, feeds)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_the_cvae_latent_takes_the_prior_temperature(cvae_store, tmp_path):
+    from service.cli import main
+    from service.evaluation.methods import load_pipeline
+    from service.pipeline.sampling import NoiseSource
+    from service.types import GenerateRequest
+    from tests.evaluation.conftest import CVAE_NAME
+
+    store = copy_store(cvae_store, tmp_path / "store")
+    args = ["eval-sim", "temperature", "--model", f"{CVAE_NAME}@1", "--model-store", str(store)]
+    assert main([*args, "--to", "2", "--prior-temperature", "0.5"]) == 0
+    request = GenerateRequest(points=sphere_cloud(), frame_id="camera", num_samples=30, seed=5)
+    latents = {}
+    for version in ("1", "2"):
+        pipeline = load_pipeline(store / CVAE_NAME / version)
+        recorder = _Recorder(pipeline.graphs)
+        pipeline.graphs = recorder
+        pipeline.generate(request)
+        latents[version] = recorder.feeds["cvae_sample"]["noise"]
+    expected = NoiseSource(5).prior(30, latents["1"].shape[1])
+    np.testing.assert_array_equal(latents["1"], expected)
+    np.testing.assert_array_equal(latents["2"], expected * np.float32(0.5))

@@ -206,6 +206,11 @@ class ModelInfo:
     max_samples: int
     error: str | None = None
     calibration: UncertaintyCalibration | None = None
+    prior_temperature: float = 1.0
+    """Scale of the Prior Flow's (cVAE: the latent's) noise at generate time (manifest
+    ``sampling``)."""
+    grasp_temperature: float = 1.0
+    """Scale of the Grasp Flow's noise at generate time."""
 
 
 @dataclass(frozen=True)

@@ -403,6 +403,17 @@ class CalibrationOut(BaseModel):
     )
 
 
+class SamplingOut(BaseModel):
+    """Generate-time noise temperatures of a model (1.0 = its trained distribution)."""
+
+    prior_temperature: float = Field(
+        default=1.0, description="Scale of the Prior Flow's noise (the cVAE's latent)."
+    )
+    grasp_temperature: float = Field(
+        default=1.0, description="Scale of the Grasp Flow's noise; below 1: nearer its modes."
+    )
+
+
 class ModelOut(BaseModel):
     """One served model version."""
 
@@ -421,6 +432,7 @@ class ModelOut(BaseModel):
     limits: Limits
     error: str | None = None
     calibration: CalibrationOut | None = None
+    sampling: SamplingOut = SamplingOut()
 
 
 class ModelList(BaseModel):

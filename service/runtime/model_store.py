@@ -308,6 +308,8 @@ class ModelStore:
             max_samples=self.settings.max_samples,
             error=entry.error,
             calibration=_calibration(manifest),
+            prior_temperature=manifest.sampling.prior_temperature,
+            grasp_temperature=manifest.sampling.grasp_temperature,
         )
 
     def default_name(self) -> str | None:

@@ -273,6 +273,7 @@ def test_models(http: httpx.Client) -> None:
     detail = http.get(f"/v1/models/{MODEL}").json()
     assert detail["versions"] == ["1"] and detail["ready"] is True
     assert detail["joint_names"] == list(JOINT_NAMES_15)
+    assert detail["sampling"] == {"prior_temperature": 1.0, "grasp_temperature": 1.0}
     assert detail["limits"]["max_points"] == 100_000 and detail["limits"]["max_samples"] == 1000
     assert set(detail["scores"]) == {
         "evaluator_success_prob",

@@ -47,6 +47,7 @@ def test_the_default_lvm_samples_at_its_chosen_grasp_temperature(store: ModelSto
     assert (info.name, info.version) == ("ffhflow-lvm", "7")
     assert pipeline.sampling.grasp_temperature == 0.5
     assert pipeline.sampling.prior_temperature == 1.0
+    assert (info.grasp_temperature, info.prior_temperature) == (0.5, 1.0)  # what /v1/models says
 
 
 def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:

@@ -36,6 +36,10 @@ def encode_model(dataplane: DataPlane, info: ModelInfo) -> dict[str, object]:
         "limits": asdict(dataplane.limits),
         "error": info.error,
         "calibration": None if info.calibration is None else asdict(info.calibration),
+        "sampling": {
+            "prior_temperature": info.prior_temperature,
+            "grasp_temperature": info.grasp_temperature,
+        },
     }
 
 

@@ -61,10 +61,13 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
 
+    tty = sys.stderr.isatty()
+
     def progress(done: int, total: int) -> None:
-        if not args.quiet:
-            sys.stderr.write(f"\r{done}/{total} objects")
-            sys.stderr.flush()
+        if args.quiet or not (tty or done == total or done % 10 == 0):
+            return  # on a pipe or log file: a plain line every 10 objects and the last
+        sys.stderr.write(f"\r{done}/{total} objects" if tty else f"{done}/{total} objects\n")
+        sys.stderr.flush()
 
     try:
         summary = run_robustness(
@@ -79,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     except InvalidInput as error:
         sys.stderr.write(f"ffhflow robustness: {error.message}\n")
         return 2
-    if not args.quiet and summary.computed:
+    if not args.quiet and summary.computed and tty:
         sys.stderr.write("\n")
     shares = ", ".join(f">= {t:g}: {100 * s:.1f} %" for t, s in summary.robust_share.items())
     sys.stdout.write(

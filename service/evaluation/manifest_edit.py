@@ -65,11 +65,12 @@ def derive_version(
     source: Path, target: Path, edit: Callable[[dict[str, Any]], None], *, changed: str
 ) -> Path:
     """A new model version ``target`` (``<store>/<name>/<version>``) that is ``source`` with
-    one manifest block edited: every listed file is verified against the source manifest and
-    copied byte for byte (git stores it once), the manifest gets the new version, a
-    ``derived_from`` entry (source version, its manifest's sha256, no ``replaced`` graph,
-    ``changed``) and ``edit``,
-    and is validated before it is written. Nothing is left behind on failure.
+    one manifest block edited.
+
+    Every listed file is verified against the source manifest and copied byte for byte (git
+    stores it once); the manifest gets the new version, a ``derived_from`` entry (the source
+    version, its manifest's sha256, no ``replaced`` graph, ``changed``) and ``edit``, and is
+    validated before anything is written. The folder appears complete or not at all.
 
     Raises:
         InvalidInput: ``target`` exists, names another model, or the edit does not validate.

@@ -210,3 +210,20 @@ def test_the_documented_grasp_temperature_numbers():
         rows, _ = compare([v4, sweep], f"ffhflow-lvm@{version}", "ffhflow-lvm@4")
         similar = next(r for r in rows if r.group == "similar")
         assert (similar.a.successes, similar.a.trials) == (successes, 240), version
+
+
+def test_the_documented_cooled_baseline_numbers():
+    """docs/evaluation.md "The same trick for the baselines": the cVAE at latent temperature
+    0.5 against the shipped cVAE and against lvm/7."""
+    from service.evaluation.runner import load_results
+
+    v3, v7, cvae2 = (
+        load_results(RESULTS / name)
+        for name in ("eval_v3_t20.json.gz", "eval_v7_t20.json.gz", "eval_cvae2_t20.json.gz")
+    )
+    rows, _ = compare([v3, cvae2], "ffhnet-cvae@2", "ffhnet-cvae")
+    novel = next(r for r in rows if r.group == "novel")
+    assert (novel.a.successes, novel.b.successes, novel.a_only, novel.b_only) == (13, 47, 10, 44)
+    rows, _ = compare([v7, cvae2], "ffhflow-lvm@7", "ffhnet-cvae@2")
+    split = next(r for r in rows if r.group == "novel (split)")
+    assert (split.a.successes, split.b.successes, split.a_only, split.b_only) == (89, 60, 71, 42)

@@ -68,3 +68,10 @@ $PY/ffhflow train evaluator --config configs/models/evaluator_compact.json \
 $PY/ffhflow export "$RUNS/evaluator_op/best.pt" --to model_store/ffhflow-lvm/4 \
   --generator-from model_store/ffhflow-lvm/3
 # then ε for lvm/4 from its benchmark run (docs/evaluation.md, "ffhflow-lvm/4").
+
+# ffhflow-lvm/7 (the default) = lvm/4's files with the Grasp Flow sampled at temperature 0.5,
+# chosen on similar from a benchmark sweep (docs/evaluation.md, "Sampling temperature"); its
+# view uncertainty is recalibrated (colder samples are denser), ε confirmed on similar.
+$PY/ffhflow eval-sim temperature --model ffhflow-lvm@4 --to 7 --grasp-temperature 0.5
+$PY/ffhflow calibrate --model ffhflow-lvm --version 7 --data "$DATA/dataset"
+# then `ffhflow eval-sim choose-epsilon results/eval_v7_t20.json.gz --model ffhflow-lvm@7`.

@@ -227,3 +227,21 @@ def test_the_documented_cooled_baseline_numbers():
     rows, _ = compare([v7, cvae2], "ffhflow-lvm@7", "ffhnet-cvae@2")
     split = next(r for r in rows if r.group == "novel (split)")
     assert (split.a.successes, split.b.successes, split.a_only, split.b_only) == (89, 60, 71, 42)
+
+
+def test_the_documented_fresh_scene_confirmation():
+    """docs/evaluation.md "Sampling temperature": lvm/7 against lvm/4 on similar scenes of
+    seed 1 (not used to choose the temperature), 35.0 % vs 26.2 %, 54 won and 33 lost."""
+    from service.evaluation.runner import load_results
+
+    results = load_results(RESULTS / "eval_v4_v7_seed1_similar_t20.json.gz")
+    assert results["settings"]["seed"] == 1
+    rows, _ = compare([results], "ffhflow-lvm@7", "ffhflow-lvm@4")
+    similar = next(r for r in rows if r.group == "similar")
+    assert (similar.a.successes, similar.b.successes, similar.a_only, similar.b_only) == (
+        84,
+        63,
+        54,
+        33,
+    )
+    assert round(similar.p_value, 3) == 0.031

@@ -33,27 +33,24 @@ from pathlib import Path
 
 import numpy as np
 
+from service.data.datagen import LABELS, load_object_grasps
 from service.data.robustness import rotated, shifted
 from service.geometry.grasps import GraspBatch
-from service.hand.joints import JOINT_NAMES_15
 from service.sim.trial import TrialResult, TrialSettings, TrialWorld
 
 SHIFTS_M = (0.0025, 0.005, 0.01, 0.02)
 ANGLES_RAD = (0.05, 0.1, 0.2)
 
 
-def _positives(folder: Path, per_object: int, rng: np.random.Generator) -> GraspBatch | None:
-    data = np.load(folder / "grasps.npz")
-    names = [str(n) for n in data["label_names"]]
-    success = np.flatnonzero(data["label"] == names.index("success"))
+def _positives(
+    dataset: Path, object_id: str, per_object: int, rng: np.random.Generator
+) -> GraspBatch | None:
+    stored = load_object_grasps(dataset, object_id)
+    success = np.flatnonzero(np.asarray(stored.label) == LABELS.index("success"))
     if not len(success):
         return None
     pick = np.sort(rng.choice(success, size=min(per_object, len(success)), replace=False))
-    matrices = data["T_object_palm"][pick]
-    order = [[str(n) for n in data["joint_names"]].index(n) for n in JOINT_NAMES_15]
-    return GraspBatch(
-        matrices[:, :3, :3], matrices[:, :3, 3], data["joints"][pick][:, order], "object"
-    )
+    return stored.grasps[pick]
 
 
 def _tally(results: Sequence[TrialResult]) -> Counter[str]:
@@ -71,7 +68,7 @@ def run(args: argparse.Namespace) -> dict[str, Counter[str]]:
     rng = np.random.default_rng(args.seed)
     tallies: dict[str, Counter[str]] = {}
     for folder in folders:
-        grasps = _positives(folder, args.per_object, rng)
+        grasps = _positives(args.dataset, folder.name, args.per_object, rng)
         if grasps is None:
             continue
         urdf = args.objects_root / args.split / folder.name / "model.urdf"

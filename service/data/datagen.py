@@ -1137,7 +1137,7 @@ def _check_selection(splits: Sequence[str], limit: int | None, workers: int) -> 
         raise InvalidInput(f"workers: must be a positive integer, got {workers!r}", field="workers")
 
 
-def _load_objects(objects_dir: Path) -> tuple[Manifest, ManifestRef]:
+def load_objects(objects_dir: Path) -> tuple[Manifest, ManifestRef]:
     """The object set's manifest and its reference."""
     path = objects_dir / "manifest.json"
     if not path.is_file():
@@ -1307,7 +1307,7 @@ def generate_dataset(
     started = time.perf_counter()
     _check_selection(splits, limit, workers)
     source, target = Path(objects_dir), Path(out_dir)
-    manifest, ref = _load_objects(source)
+    manifest, ref = load_objects(source)
     _check_compatible(target, settings, ref)
     queue_settings = None if queue is None else _queue_settings(queue)
     selection: dict[str, Any] = {"splits": [s for s in SPLITS if s in splits], "limit": limit}

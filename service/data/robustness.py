@@ -45,12 +45,13 @@ from service.data.datagen import (
     LABELS,
     load_dataset,
     load_object_grasps,
+    load_objects,
     object_folder,
+    plan_tasks,
     requested_pose,
     write_npz,
 )
 from service.data.heuristic import GRASP_OFFSET_M
-from service.data.objects import load_manifest, object_path
 from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.typed import BoolArray, Float64Array, IntArray
@@ -146,8 +147,6 @@ class ObjectRobustness:
     @property
     def fraction(self) -> Float64Array:
         """(P,) share of each success's copies that lifted."""
-        if self.lifted.shape[1] == 0:
-            return np.zeros(len(self.grasp_index))
         share: Float64Array = self.lifted.mean(axis=1)
         return share
 
@@ -212,29 +211,27 @@ def _jobs(
 ) -> tuple[list[_Job], list[ObjectRobustness]]:
     """The objects still to do, and those already done with the current digest."""
     info = load_dataset(dataset_root)
-    manifest_path = objects_root / "manifest.json"
-    if not manifest_path.is_file():
-        raise InvalidInput(f"objects: no manifest.json in {objects_root}", field="objects")
-    if hashlib.sha256(manifest_path.read_bytes()).hexdigest() != info.manifest.digest:
+    manifest, ref = load_objects(objects_root)
+    if ref.digest != info.manifest.digest:
         raise InvalidInput(
             f"objects: {objects_root} is not the object set {dataset_root} was made from",
             field="objects",
         )
-    specs = {spec.id: spec for spec in load_manifest(manifest_path).objects}
     digest = settings.digest(info.config_digest)
     trial = info.settings.trial.model_dump(mode="json")
-    chosen: list[str] = []
-    for split in splits:
-        ids = [obj.id for obj in info.objects if obj.split == split]
-        chosen += ids[:limit] if limit is not None else ids
+    complete = {obj.id for obj in info.objects}
+    # datagen's selection (each split's first ``limit`` objects), its complete objects only
+    tasks = plan_tasks(objects_root, dataset_root, manifest, splits, limit)
     todo, done = [], []
-    for object_id in chosen:
+    for task in tasks:
+        object_id = task.spec.id
+        if object_id not in complete:
+            continue
         found = read_robustness(dataset_root, object_id)
         if found is not None and found.settings_digest == digest:
             done.append(found)
             continue
-        urdf = object_path(objects_root, specs[object_id], "urdf")
-        todo.append(_Job(dataset_root, urdf, object_id, settings, digest, trial))
+        todo.append(_Job(dataset_root, task.urdf, object_id, settings, digest, trial))
     return todo, done
 
 
@@ -289,8 +286,8 @@ def run_robustness(
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> RobustnessSummary:
-    """Compute (or reuse) ``robustness.npz`` for the first ``limit`` complete objects of
-    each split.
+    """Compute (or reuse) ``robustness.npz`` for the complete objects among each split's first
+    ``limit`` (``ffhflow datagen``'s selection).
 
     Raises:
         InvalidInput: No dataset, another object set, or bad settings.

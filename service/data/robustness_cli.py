@@ -56,9 +56,8 @@ def run(args: argparse.Namespace) -> int:
             checks=args.checks, shift_m=args.shift_m, angle_rad=args.angle_rad, seed=args.seed
         )
     except ValidationError as error:
-        sys.stderr.write(
-            f"ffhflow robustness: {error.errors()[0]['loc'][0]}: {error.errors()[0]['msg']}\n"
-        )
+        first = error.errors()[0]
+        sys.stderr.write(f"ffhflow robustness: {first['loc'][-1]}: {first['msg']}\n")
         return 2
 
     tty = sys.stderr.isatty()

@@ -98,14 +98,14 @@ def derive_version(
         "changed": [changed],
     }
     edit(data)
-    parse_manifest(data)
+    derived = parse_manifest(data)
     staging = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     staging.mkdir(parents=True)
     try:
         for name in manifest.files:
             shutil.copyfile(source / name, staging / name)
         (staging / MANIFEST_FILE).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-        verify_files(staging, parse_manifest(data))
+        verify_files(staging, derived)
         os.replace(staging, target)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

@@ -171,6 +171,12 @@ def test_cli_reproduces_the_documented_lvm4_against_lvm3_test(tmp_path, capsys):
     assert main([*args[:-1], "nonexistent"]) == 2
 
 
+def _counts(rows, group):
+    """(a's successes, b's successes, only a lifted, only b lifted) of one group's row."""
+    row = next(r for r in rows if r.group == group)
+    return (row.a.successes, row.b.successes, row.a_only, row.b_only)
+
+
 def test_the_documented_lvm5_candidate_numbers():
     """docs/evaluation.md "Candidate lvm/5": paired AUROC 0.690 vs 0.650 on 3,516 candidates,
     similar 36.2 % vs 32.1 % (40 won, 30 lost)."""
@@ -178,13 +184,7 @@ def test_the_documented_lvm5_candidate_numbers():
 
     results = [load_results(RESULTS / f"eval_v{v}_t20.json.gz") for v in (4, 5)]
     rates, quality = compare(results, "ffhflow-lvm@5", "ffhflow-lvm@4")
-    similar = next(r for r in rates if r.group == "similar")
-    assert (similar.a.successes, similar.b.successes, similar.a_only, similar.b_only) == (
-        87,
-        77,
-        40,
-        30,
-    )
+    assert _counts(rates, "similar") == (87, 77, 40, 30)
     overall = next(q for q in quality if q.group == "all")
     assert overall.paired and overall.candidates == (3516, 3516)
     assert round(overall.auroc[0], 3) == 0.690 and round(overall.auroc[1], 3) == 0.650
@@ -197,13 +197,11 @@ def test_the_documented_grasp_temperature_numbers():
 
     v4, v7 = (load_results(RESULTS / f"eval_v{v}_t20.json.gz") for v in (4, 7))
     rates, _ = compare([v4, v7], "ffhflow-lvm@7", "ffhflow-lvm@4")
-    by_group = {r.group: r for r in rates}
     expected = {"similar": (98, 77, 43, 22), "novel (split)": (89, 74, 60, 45)}
     expected["all"] = (187, 151, 103, 67)
     for group, counts in expected.items():
-        row = by_group[group]
-        assert (row.a.successes, row.b.successes, row.a_only, row.b_only) == counts, group
-    assert round(by_group["all"].p_value, 4) == 0.0071
+        assert _counts(rates, group) == counts, group
+    assert round(next(r for r in rates if r.group == "all").p_value, 4) == 0.0071
     # the sweep on similar: grasp temperature 0.3, 0.7, and prior 0.7 with grasp 0.5
     for version, successes in ((8, 85), (9, 83), (10, 78)):
         sweep = load_results(RESULTS / f"eval_v{version}_similar_t20.json.gz")
@@ -222,11 +220,9 @@ def test_the_documented_cooled_baseline_numbers():
         for name in ("eval_v3_t20.json.gz", "eval_v7_t20.json.gz", "eval_cvae2_t20.json.gz")
     )
     rows, _ = compare([v3, cvae2], "ffhnet-cvae@2", "ffhnet-cvae")
-    novel = next(r for r in rows if r.group == "novel")
-    assert (novel.a.successes, novel.b.successes, novel.a_only, novel.b_only) == (13, 47, 10, 44)
+    assert _counts(rows, "novel") == (13, 47, 10, 44)
     rows, _ = compare([v7, cvae2], "ffhflow-lvm@7", "ffhnet-cvae@2")
-    split = next(r for r in rows if r.group == "novel (split)")
-    assert (split.a.successes, split.b.successes, split.a_only, split.b_only) == (89, 60, 71, 42)
+    assert _counts(rows, "novel (split)") == (89, 60, 71, 42)
 
 
 def test_the_documented_fresh_scene_confirmation():
@@ -237,11 +233,5 @@ def test_the_documented_fresh_scene_confirmation():
     results = load_results(RESULTS / "eval_v4_v7_seed1_similar_t20.json.gz")
     assert results["settings"]["seed"] == 1
     rows, _ = compare([results], "ffhflow-lvm@7", "ffhflow-lvm@4")
-    similar = next(r for r in rows if r.group == "similar")
-    assert (similar.a.successes, similar.b.successes, similar.a_only, similar.b_only) == (
-        84,
-        63,
-        54,
-        33,
-    )
-    assert round(similar.p_value, 3) == 0.031
+    assert _counts(rows, "similar") == (84, 63, 54, 33)
+    assert round(next(r for r in rows if r.group == "similar").p_value, 3) == 0.031

@@ -550,11 +550,7 @@ def build_manifest(
             "note": "fill from in-distribution validation views after training",
         },
     }
-    manifest["files"] = {
-        path.name: sha256_file(path)
-        for path in sorted(out_dir.iterdir())
-        if path.is_file() and path.name != MANIFEST_FILE
-    }
+    manifest["files"] = _file_hashes(out_dir)
     return manifest
 
 
@@ -650,6 +646,26 @@ def export_model(
     return manifest
 
 
+def _checked_source(source: Path, out: Path) -> dict[str, Any]:
+    """The manifest of ``source``, a model version that a new one ``out`` is derived from,
+    once every file it lists matches its sha256 (so what is copied is what was verified)."""
+    if out.resolve() == source.resolve():
+        raise ValueError("out_dir: must differ from the source version")
+    manifest: dict[str, Any] = json.loads((source / MANIFEST_FILE).read_text())
+    for name, digest in manifest["files"].items():
+        if sha256_file(source / name) != digest:
+            raise ValueError(f"source_dir: {source / name} does not match its manifest sha256")
+    return manifest
+
+
+def _file_hashes(out: Path) -> dict[str, str]:
+    return {
+        path.name: sha256_file(path)
+        for path in sorted(out.iterdir())
+        if path.is_file() and path.name != MANIFEST_FILE
+    }
+
+
 def replace_evaluator(
     evaluator_checkpoint: str | Path | Checkpoint,
     source_dir: str | Path,
@@ -677,12 +693,7 @@ def replace_evaluator(
         RuntimeError: The evaluator graph fails verification.
     """
     source, out = Path(source_dir), Path(out_dir)
-    if out.resolve() == source.resolve():
-        raise ValueError("out_dir: must differ from the source version")
-    manifest: dict[str, Any] = json.loads((source / MANIFEST_FILE).read_text())
-    for name, digest in manifest["files"].items():
-        if sha256_file(source / name) != digest:
-            raise ValueError(f"source_dir: {source / name} does not match its manifest sha256")
+    manifest = _checked_source(source, out)
     basis = np.load(source / BASIS_FILE, allow_pickle=False)
     evaluator = _matching_evaluator(evaluator_checkpoint, basis, manifest["bps"].get("voxel_size"))
     assert isinstance(evaluator.model, Evaluator)
@@ -723,10 +734,79 @@ def replace_evaluator(
         epsilon=EPSILON_PLACEHOLDER if epsilon is None else float(epsilon),
         placeholder=epsilon is None,
     )
-    manifest["files"] = {
-        path.name: sha256_file(path)
-        for path in sorted(out.iterdir())
-        if path.is_file() and path.name != MANIFEST_FILE
+    manifest["files"] = _file_hashes(out)
+    (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def replace_generator(
+    checkpoint: str | Path | Checkpoint,
+    source_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    epsilon: float | None = None,
+    calibration: dict[str, Any] | None = None,
+    opset: int = OPSET,
+    overwrite: bool = False,
+    verify: bool = True,
+) -> dict[str, Any]:
+    """A new model version: ``checkpoint``'s generator graphs, ``source_dir``'s evaluator.
+
+    The mirror of :func:`replace_evaluator`, for a generator retrained (e.g. on other labels)
+    beside an evaluator whose checkpoint need not be at hand: the generator is exported (and
+    verified) as by :func:`export_model`, the source's evaluator graph is copied byte for
+    byte (its sha256 checked against the source manifest first) with its manifest entries,
+    and ``derived_from`` names the source. The uncertainty calibration describes the flows,
+    so it is ``calibration`` or a marked placeholder (run ``ffhflow calibrate``); likewise
+    ``epsilon``. The source's ``sampling`` block is not carried over: it was chosen for the
+    old generator.
+
+    Raises:
+        FileExistsError: ``out_dir`` exists and ``overwrite`` is false.
+        ValueError: The source has no evaluator or a file fails its checksum; the checkpoint
+            is of another model type, BPS basis or voxel size than the source; ``out_dir``
+            is the source.
+        RuntimeError: A generator graph fails verification.
+    """
+    source, out = Path(source_dir), Path(out_dir)
+    old = _checked_source(source, out)
+    if old.get("evaluator") is None or "evaluator" not in old["graphs"]:
+        raise ValueError(f"source_dir: {source} has no evaluator to keep")
+    ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+    if model_type(ckpt.model) != old["model"]["type"]:
+        raise ValueError(
+            f"checkpoint: a {model_type(ckpt.model)} model, the source is {old['model']['type']}"
+        )
+    if not np.array_equal(ckpt.basis, np.load(source / BASIS_FILE, allow_pickle=False)):
+        raise ValueError("checkpoint: trained on a different BPS basis than the source")
+    voxel_size = ckpt.metadata.get("bps_voxel_size")
+    if voxel_size != old["bps"].get("voxel_size"):
+        raise ValueError(
+            f"checkpoint: trained with BPS voxel size {voxel_size}, "
+            f"the source's evaluator with {old['bps'].get('voxel_size')}"
+        )
+    manifest = export_model(
+        ckpt,
+        out,
+        epsilon=epsilon,
+        calibration=calibration,
+        opset=opset,
+        overwrite=overwrite,
+        verify=verify,
+    )
+    graph = old["graphs"]["evaluator"]
+    shutil.copyfile(source / graph["file"], out / graph["file"])
+    manifest["graphs"]["evaluator"] = graph
+    for key in ("evaluator", "evaluator_training", "evaluator_input"):
+        manifest[key] = old[key]
+    manifest["exporter"]["evaluator"] = old["exporter"].get(
+        "evaluator", {"torch": old["exporter"]["torch"], "opset": old["exporter"]["opset"]}
+    )
+    manifest["derived_from"] = {
+        "version": f"{source.parent.name}/{source.name}",
+        "manifest_sha256": sha256_file(source / MANIFEST_FILE),
+        "replaced": sorted(name for name in manifest["graphs"] if name != "evaluator"),
     }
+    manifest["files"] = _file_hashes(out)
     (out / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest

@@ -4,10 +4,15 @@
                    [--epsilon E] [--calibration FILE.json] [--opset N] [--force] [--no-verify]
     ffhflow export EVALUATOR_CHECKPOINT --to model_store/NAME/NEW --generator-from
                    model_store/NAME/OLD [--epsilon E] [--force] [--no-verify]
+    ffhflow export GENERATOR_CHECKPOINT --to model_store/NAME/NEW --evaluator-from
+                   model_store/NAME/OLD [--epsilon E] [--calibration FILE.json] [--force]
 
 The second form makes a new version from an existing one with only its evaluator replaced
 (the generator graphs copied byte for byte, its calibration kept; ε a placeholder unless
 given): for an evaluator retrained on new data when the generator's checkpoint is not kept.
+The third is its mirror: a retrained generator beside the existing version's evaluator
+(copied byte for byte); the calibration and ε are placeholders unless given, since both
+belong to the old generator.
 
 torch is imported only when the command runs, so ``ffhflow --help`` stays fast and works
 without the ``train`` extra.
@@ -18,7 +23,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,6 +54,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="CHECKPOINT is an evaluator: copy this version's generator graphs and replace "
         "only its evaluator",
     )
+    parser.add_argument(
+        "--evaluator-from",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="CHECKPOINT is a generator: export it beside this version's evaluator (copied)",
+    )
     parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     parser.add_argument("--force", action="store_true", help="replace an existing folder")
     parser.add_argument(
@@ -57,12 +71,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Export; returns 0 on success, 1 when the output folder exists, 2 without torch."""
     try:
-        from service.training.export import export_model, replace_evaluator
+        from service.training.export import export_model, replace_evaluator, replace_generator
     except ImportError as error:  # torch or onnx missing: the serving-only install
         sys.stderr.write(f"ffhflow export needs the train extra ({error})\n")
         return 2
     if args.epsilon is not None and not 0.0 <= args.epsilon <= 1.0:
         sys.stderr.write("--epsilon must lie in [0, 1]\n")
+        return 1
+    if args.generator_from is not None and args.evaluator_from is not None:
+        sys.stderr.write("--generator-from and --evaluator-from exclude each other\n")
         return 1
     if args.generator_from is not None:
         if args.evaluator is not None or args.calibration is not None:
@@ -90,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     calibration = json.loads(args.calibration.read_text()) if args.calibration else None
+    if args.evaluator_from is not None:
+        return _with_evaluator_from(args, calibration, replace_generator)
     try:
         manifest = export_model(
             args.checkpoint,
@@ -106,4 +125,33 @@ def run(args: argparse.Namespace) -> int:
         return 1
     graphs = ", ".join(manifest["graphs"])
     sys.stdout.write(f"wrote {args.out_dir}: {graphs}, {len(manifest['files'])} files\n")
+    return 0
+
+
+def _with_evaluator_from(
+    args: argparse.Namespace,
+    calibration: dict[str, Any] | None,
+    replace_generator: Callable[..., dict[str, Any]],
+) -> int:
+    if args.evaluator is not None:
+        sys.stderr.write("--evaluator-from: the evaluator is the source's; no --evaluator\n")
+        return 1
+    try:
+        manifest = replace_generator(
+            args.checkpoint,
+            args.evaluator_from,
+            args.out_dir,
+            epsilon=args.epsilon,
+            calibration=calibration,
+            opset=args.opset,
+            overwrite=args.force,
+            verify=not args.no_verify,
+        )
+    except (FileExistsError, ValueError) as error:
+        sys.stderr.write(f"{error}\n")
+        return 1
+    sys.stdout.write(
+        f"wrote {args.out_dir}: generator exported, evaluator of {args.evaluator_from}, "
+        f"{len(manifest['files'])} files\n"
+    )
     return 0

@@ -402,6 +402,89 @@ def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp
         ex.replace_evaluator(path, source, source.parent / "4")
 
 
+def test_replacing_the_generator_keeps_the_evaluator_bytes_and_serves(store, tmp_path):
+    """``export --evaluator-from``: a retrained lvm beside an existing version's evaluator."""
+    from service.runtime.model_store import ModelStore
+    from service.types import GenerateRequest
+
+    source = tmp_path / "store" / "tiny-lvm" / "1"
+    checkpoints = store["checkpoints"]
+    ex.export_model(
+        checkpoints["lvm"], source, evaluator_checkpoint=checkpoints["evaluator"], epsilon=0.7
+    )
+    old = json.loads((source / "manifest.json").read_text())
+    torch.manual_seed(3)
+    retrained = mdl.FFHFlowLVM(store["models"]["lvm"].config)
+    bps, euler, t, joints = training_batch(64, 3)
+    vector = rep.vector_from_pose(euler, t, joints, retrained.param)
+    train(retrained, lambda s: retrained.losses(bps, vector, step=s))
+    meta = {"data_id": "robust@1", "data_commit": "c3", "code_commit": "c3"}
+    path = mdl.save_checkpoint(
+        tmp_path / "lvm2.pt", retrained, basis=store["basis"], step=7, metadata=meta
+    )
+
+    parser = argparse.ArgumentParser()
+    export_cli.add_arguments(parser)
+    out = source.parent / "2"
+    argv = [str(path), "--to", str(out), "--evaluator-from", str(source)]
+    assert export_cli.run(parser.parse_args(argv)) == 0
+    new = json.loads((out / "manifest.json").read_text())
+    assert (out / "evaluator.onnx").read_bytes() == (source / "evaluator.onnx").read_bytes()
+    assert new["files"]["evaluator.onnx"] == old["files"]["evaluator.onnx"]
+    assert new["files"]["encoder.onnx"] != old["files"]["encoder.onnx"]
+    assert new["files"] == {name: sha256_file(out / name) for name in new["files"]}
+    for key in ("evaluator", "evaluator_training", "evaluator_input"):
+        assert new[key] == old[key]
+    assert new["graphs"]["evaluator"] == old["graphs"]["evaluator"]
+    assert (new["version"], new["model"]["step"], new["training"]["data_id"]) == (
+        "2",
+        7,
+        "robust@1",
+    )
+    assert new["derived_from"] == {
+        "version": "tiny-lvm/1",
+        "manifest_sha256": sha256_file(source / "manifest.json"),
+        "replaced": ["encoder", "grasp_log_prob", "grasp_sample", "prior_sample"],
+    }
+    # the flows' calibration and ε belonged to the old generator
+    assert new["uncertainty"]["placeholder"] and new["ranking"]["placeholder"]
+    with torch.no_grad():
+        feature = retrained.extractor(cloud(5))
+    (ort_feature,) = session(out, "encoder").run(None, {"bps": cloud(5).numpy()})
+    assert_parity(feature, ort_feature)
+
+    served = ModelStore(tmp_path / "store")
+    served.load()
+    assert served.ready, served.models()
+    _, pipeline = served.get("tiny-lvm", "2")
+    points = (0.04 * np.random.default_rng(0).standard_normal((500, 3))).astype(np.float32)
+    request = GenerateRequest(points=points, frame_id="c", top_k=4, seed=0)
+    assert len(pipeline.generate(request).grasps) == 4
+    # refused: an existing folder, both sources, an evaluator beside it, the source itself,
+    # another model type, another basis, a source without an evaluator, a corrupt source
+    assert export_cli.run(parser.parse_args(argv)) == 1
+    both = [*argv[:2], str(out.parent / "5"), "--generator-from", str(source), *argv[3:]]
+    assert export_cli.run(parser.parse_args(both)) == 1
+    extra = [*argv[:2], str(out.parent / "6"), "--evaluator", str(checkpoints["evaluator"])]
+    assert export_cli.run(parser.parse_args([*extra, *argv[3:]])) == 1
+    assert not (out.parent / "5").exists() and not (out.parent / "6").exists()
+    with pytest.raises(ValueError, match="must differ"):
+        ex.replace_generator(path, source, source)
+    with pytest.raises(ValueError, match="ffhflow-cnf model"):
+        ex.replace_generator(checkpoints["cnf"], source, source.parent / "3")
+    other = mdl.save_checkpoint(tmp_path / "lvm3.pt", retrained, basis=make_basis(M, seed=98))
+    with pytest.raises(ValueError, match="basis"):
+        ex.replace_generator(other, source, source.parent / "3")
+    bare = tmp_path / "store" / "tiny-lvm" / "7"
+    ex.export_model(checkpoints["lvm"], bare)
+    with pytest.raises(ValueError, match="no evaluator"):
+        ex.replace_generator(path, bare, source.parent / "3")
+    assert not (source.parent / "3").exists()
+    (source / "evaluator.onnx").write_bytes(b"broken")
+    with pytest.raises(ValueError, match="evaluator.onnx does not match"):
+        ex.replace_generator(path, source, source.parent / "4")
+
+
 def test_untrained_flows_are_not_exported(tmp_path):
     model = mdl.FFHFlowCNF(cfg.CNFConfig(extractor=TINY_EXTRACTOR, flow=TINY_FLOW))
     path = mdl.save_checkpoint(tmp_path / "c.pt", model, basis=make_basis(M))

@@ -235,3 +235,33 @@ def test_the_documented_fresh_scene_confirmation():
     rows, _ = compare([results], "ffhflow-lvm@7", "ffhflow-lvm@4")
     assert _counts(rows, "similar") == (84, 63, 54, 33)
     assert round(next(r for r in rows if r.group == "similar").p_value, 3) == 0.031
+
+
+def test_the_documented_robust_label_candidate_numbers():
+    """docs/evaluation.md "Robust labels": the lvm retrained on the successes whose two
+    perturbed copies both lift, at grasp temperature 0.5 (v12) against lvm/7 on the same 640
+    scenes, and at 1.0 (v11) against lvm/4 on similar (exactly equal, 45 won and 45 lost)."""
+    from service.evaluation.runner import load_results
+
+    v4, v7, v11, v12 = (
+        load_results(RESULTS / name)
+        for name in (
+            "eval_v4_t20.json.gz",
+            "eval_v7_t20.json.gz",
+            "eval_v11_similar_t20.json.gz",
+            "eval_v12_t20.json.gz",
+        )
+    )
+    rows, _ = compare([v7, v12], "ffhflow-lvm@12", "ffhflow-lvm@7")
+    expected = {
+        "similar": (87, 98, 33, 44),
+        "novel": (23, 38, 18, 33),
+        "ycb": (64, 51, 29, 16),
+        "novel (split)": (87, 89, 47, 49),
+        "all": (174, 187, 80, 93),
+    }
+    for group, counts in expected.items():
+        assert _counts(rows, group) == counts, group
+    assert round(next(r for r in rows if r.group == "novel").p_value, 4) == 0.0489
+    rows, _ = compare([v4, v11], "ffhflow-lvm@11", "ffhflow-lvm@4")
+    assert _counts(rows, "similar") == (77, 77, 45, 45)

@@ -240,7 +240,8 @@ def test_the_documented_fresh_scene_confirmation():
 def test_the_documented_robust_label_candidate_numbers():
     """docs/evaluation.md "Robust labels": the lvm retrained on the successes whose two
     perturbed copies both lift, at grasp temperature 0.5 (v12) against lvm/7 on the same 640
-    scenes, and at 1.0 (v11) against lvm/4 on similar (exactly equal, 45 won and 45 lost)."""
+    scenes, at 1.0 (v11) against lvm/4 on similar (exactly equal, 45 won and 45 lost), and the
+    fresh YCB scenes where v12's apparent YCB gain is a tie."""
     from service.evaluation.runner import load_results
 
     v4, v7, v11, v12 = (
@@ -265,3 +266,8 @@ def test_the_documented_robust_label_candidate_numbers():
     assert round(next(r for r in rows if r.group == "novel").p_value, 4) == 0.0489
     rows, _ = compare([v4, v11], "ffhflow-lvm@11", "ffhflow-lvm@4")
     assert _counts(rows, "similar") == (77, 77, 45, 45)
+    # the YCB gain does not repeat on fresh scenes (seed 1): a tie
+    fresh = load_results(RESULTS / "eval_v7_v12_seed1_ycb_t20.json.gz")
+    assert fresh["settings"]["seed"] == 1
+    rows, _ = compare([fresh], "ffhflow-lvm@12", "ffhflow-lvm@7")
+    assert _counts(rows, "ycb") == (56, 56, 27, 27)

@@ -88,27 +88,15 @@ def run(args: argparse.Namespace) -> int:
                 "--calibration (the source's calibration is kept)\n"
             )
             return 1
-        try:
-            manifest = replace_evaluator(
-                args.checkpoint,
-                args.generator_from,
-                args.out_dir,
-                epsilon=args.epsilon,
-                opset=args.opset,
-                overwrite=args.force,
-                verify=not args.no_verify,
-            )
-        except (FileExistsError, ValueError) as error:
-            sys.stderr.write(f"{error}\n")
-            return 1
-        sys.stdout.write(
-            f"wrote {args.out_dir}: evaluator replaced, generator graphs of "
-            f"{args.generator_from}, {len(manifest['files'])} files\n"
-        )
-        return 0
+        done = f"evaluator replaced, generator graphs of {args.generator_from}"
+        return _derive(args, replace_evaluator, args.generator_from, done)
     calibration = json.loads(args.calibration.read_text()) if args.calibration else None
     if args.evaluator_from is not None:
-        return _with_evaluator_from(args, calibration, replace_generator)
+        if args.evaluator is not None:
+            sys.stderr.write("--evaluator-from: the evaluator is the source's; no --evaluator\n")
+            return 1
+        done = f"generator exported, evaluator of {args.evaluator_from}"
+        return _derive(args, replace_generator, args.evaluator_from, done, calibration=calibration)
     try:
         manifest = export_model(
             args.checkpoint,
@@ -128,30 +116,28 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _with_evaluator_from(
+def _derive(
     args: argparse.Namespace,
-    calibration: dict[str, Any] | None,
-    replace_generator: Callable[..., dict[str, Any]],
+    derive: Callable[..., dict[str, Any]],
+    source: Path,
+    done: str,
+    **extra: Any,
 ) -> int:
-    if args.evaluator is not None:
-        sys.stderr.write("--evaluator-from: the evaluator is the source's; no --evaluator\n")
-        return 1
+    """A new version from ``source`` by ``derive`` (``replace_evaluator`` or
+    ``replace_generator``); 1 with the reason on stderr when refused."""
     try:
-        manifest = replace_generator(
+        manifest = derive(
             args.checkpoint,
-            args.evaluator_from,
+            source,
             args.out_dir,
             epsilon=args.epsilon,
-            calibration=calibration,
             opset=args.opset,
             overwrite=args.force,
             verify=not args.no_verify,
+            **extra,
         )
     except (FileExistsError, ValueError) as error:
         sys.stderr.write(f"{error}\n")
         return 1
-    sys.stdout.write(
-        f"wrote {args.out_dir}: generator exported, evaluator of {args.evaluator_from}, "
-        f"{len(manifest['files'])} files\n"
-    )
+    sys.stdout.write(f"wrote {args.out_dir}: {done}, {len(manifest['files'])} files\n")
     return 0

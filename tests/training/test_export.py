@@ -345,10 +345,21 @@ def test_an_evaluator_that_reads_the_joints_exports_and_serves(store, tmp_path):
     assert not np.allclose(other.evaluator_success_prob, scored.evaluator_success_prob)
 
 
-def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp_path):
+def assert_serves(root, name, version):
+    """The store at ``root`` loads and ``name@version`` returns 4 ranked grasps."""
     from service.runtime.model_store import ModelStore
     from service.types import GenerateRequest
 
+    served = ModelStore(root)
+    served.load()
+    assert served.ready, served.models()
+    _, pipeline = served.get(name, version)
+    points = (0.04 * np.random.default_rng(0).standard_normal((500, 3))).astype(np.float32)
+    request = GenerateRequest(points=points, frame_id="c", top_k=4, seed=0)
+    assert len(pipeline.generate(request).grasps) == 4
+
+
+def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp_path):
     source = tmp_path / "store" / "ffhflow-lvm" / "1"
     checkpoints = store["checkpoints"]
     ex.export_model(
@@ -383,13 +394,7 @@ def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp
     )
     assert_parity(retrained.predict(cloud(4), pose[:5]), probability)
 
-    served = ModelStore(tmp_path / "store")
-    served.load()
-    assert served.ready, served.models()
-    _, pipeline = served.get("ffhflow-lvm", "2")
-    points = (0.04 * np.random.default_rng(0).standard_normal((500, 3))).astype(np.float32)
-    request = GenerateRequest(points=points, frame_id="c", top_k=4, seed=0)
-    assert len(pipeline.generate(request).grasps) == 4
+    assert_serves(tmp_path / "store", "ffhflow-lvm", "2")
     # refused: an existing folder, the source itself, another basis, a corrupt source
     assert export_cli.run(parser.parse_args(argv)) == 1
     with pytest.raises(ValueError, match="must differ"):
@@ -404,9 +409,6 @@ def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp
 
 def test_replacing_the_generator_keeps_the_evaluator_bytes_and_serves(store, tmp_path):
     """``export --evaluator-from``: a retrained lvm beside an existing version's evaluator."""
-    from service.runtime.model_store import ModelStore
-    from service.types import GenerateRequest
-
     source = tmp_path / "store" / "tiny-lvm" / "1"
     checkpoints = store["checkpoints"]
     ex.export_model(
@@ -453,13 +455,7 @@ def test_replacing_the_generator_keeps_the_evaluator_bytes_and_serves(store, tmp
     (ort_feature,) = session(out, "encoder").run(None, {"bps": cloud(5).numpy()})
     assert_parity(feature, ort_feature)
 
-    served = ModelStore(tmp_path / "store")
-    served.load()
-    assert served.ready, served.models()
-    _, pipeline = served.get("tiny-lvm", "2")
-    points = (0.04 * np.random.default_rng(0).standard_normal((500, 3))).astype(np.float32)
-    request = GenerateRequest(points=points, frame_id="c", top_k=4, seed=0)
-    assert len(pipeline.generate(request).grasps) == 4
+    assert_serves(tmp_path / "store", "tiny-lvm", "2")
     # refused: an existing folder, both sources, an evaluator beside it, the source itself,
     # another model type, another basis, a source without an evaluator, a corrupt source
     assert export_cli.run(parser.parse_args(argv)) == 1

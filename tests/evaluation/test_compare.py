@@ -266,6 +266,10 @@ def test_the_documented_robust_label_candidate_numbers():
     assert round(next(r for r in rows if r.group == "novel").p_value, 4) == 0.0489
     rows, _ = compare([v4, v11], "ffhflow-lvm@11", "ffhflow-lvm@4")
     assert _counts(rows, "similar") == (77, 77, 45, 45)
+    # at its own grasp temperature 0.7 (v13), still below lvm/7 on similar
+    v13 = load_results(RESULTS / "eval_v13_similar_t20.json.gz")
+    rows, _ = compare([v7, v13], "ffhflow-lvm@13", "ffhflow-lvm@7")
+    assert _counts(rows, "similar") == (92, 98, 37, 43)
     # the YCB gain does not repeat on fresh scenes (seed 1): a tie
     fresh = load_results(RESULTS / "eval_v7_v12_seed1_ycb_t20.json.gz")
     assert fresh["settings"]["seed"] == 1

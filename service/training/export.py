@@ -566,15 +566,24 @@ def _matching_evaluator(
     )
     if not isinstance(evaluator.model, Evaluator):
         raise ValueError("evaluator_checkpoint: not an evaluator checkpoint")
-    if not np.array_equal(evaluator.basis, basis):
-        raise ValueError("evaluator_checkpoint: trained on a different BPS basis")
-    trained_with = evaluator.metadata.get("bps_voxel_size")
+    _check_same_bps(
+        evaluator, basis, voxel_size, field="evaluator_checkpoint", other="the generator"
+    )
+    return evaluator
+
+
+def _check_same_bps(
+    checkpoint: Checkpoint, basis: np.ndarray, voxel_size: float | None, *, field: str, other: str
+) -> None:
+    """Refuse ``checkpoint`` unless it was learnt on ``basis`` with ``voxel_size``, the BPS
+    features of ``other`` (one encoding per request feeds generator and evaluator)."""
+    if not np.array_equal(checkpoint.basis, basis):
+        raise ValueError(f"{field}: trained on a different BPS basis than {other}")
+    trained_with = checkpoint.metadata.get("bps_voxel_size")
     if trained_with != voxel_size:
         raise ValueError(
-            f"evaluator_checkpoint: trained with BPS voxel size {trained_with}, "
-            f"the generator with {voxel_size}"
+            f"{field}: trained with BPS voxel size {trained_with}, {other} with {voxel_size}"
         )
-    return evaluator
 
 
 def export_model(
@@ -777,14 +786,9 @@ def replace_generator(
         raise ValueError(
             f"checkpoint: a {model_type(ckpt.model)} model, the source is {old['model']['type']}"
         )
-    if not np.array_equal(ckpt.basis, np.load(source / BASIS_FILE, allow_pickle=False)):
-        raise ValueError("checkpoint: trained on a different BPS basis than the source")
-    voxel_size = ckpt.metadata.get("bps_voxel_size")
-    if voxel_size != old["bps"].get("voxel_size"):
-        raise ValueError(
-            f"checkpoint: trained with BPS voxel size {voxel_size}, "
-            f"the source's evaluator with {old['bps'].get('voxel_size')}"
-        )
+    basis = np.load(source / BASIS_FILE, allow_pickle=False)
+    voxel_size = old["bps"].get("voxel_size")
+    _check_same_bps(ckpt, basis, voxel_size, field="checkpoint", other="the source's evaluator")
     manifest = export_model(
         ckpt,
         out,

@@ -359,13 +359,17 @@ def assert_serves(root, name, version):
     assert len(pipeline.generate(request).grasps) == 4
 
 
-def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp_path):
-    source = tmp_path / "store" / "ffhflow-lvm" / "1"
+def exported_source(store, source):
+    """The tiny lvm exported with its evaluator at ``source`` (ε 0.7); its manifest."""
     checkpoints = store["checkpoints"]
     ex.export_model(
         checkpoints["lvm"], source, evaluator_checkpoint=checkpoints["evaluator"], epsilon=0.7
     )
-    old = json.loads((source / "manifest.json").read_text())
+    return source, json.loads((source / "manifest.json").read_text())
+
+
+def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp_path):
+    source, old = exported_source(store, tmp_path / "store" / "ffhflow-lvm" / "1")
     torch.manual_seed(2)
     retrained = mdl.Evaluator(cfg.EvaluatorConfig(size="tiny", bps_size=M, hidden=32, inner=16))
     bps, euler, t, _ = training_batch(64, 2)
@@ -409,12 +413,8 @@ def test_replacing_the_evaluator_keeps_the_generator_bytes_and_serves(store, tmp
 
 def test_replacing_the_generator_keeps_the_evaluator_bytes_and_serves(store, tmp_path):
     """``export --evaluator-from``: a retrained lvm beside an existing version's evaluator."""
-    source = tmp_path / "store" / "tiny-lvm" / "1"
     checkpoints = store["checkpoints"]
-    ex.export_model(
-        checkpoints["lvm"], source, evaluator_checkpoint=checkpoints["evaluator"], epsilon=0.7
-    )
-    old = json.loads((source / "manifest.json").read_text())
+    source, old = exported_source(store, tmp_path / "store" / "tiny-lvm" / "1")
     torch.manual_seed(3)
     retrained = mdl.FFHFlowLVM(store["models"]["lvm"].config)
     bps, euler, t, joints = training_batch(64, 3)

@@ -4,10 +4,11 @@
 
     ffhflow eval-sim run --method heuristic --method ffhflow-lvm --objects similar \\
         --objects novel [--objects-root data/objects] [--limit N] --model-store model_store \\
-        --trials 20 --workers 2 --seed 0 --out results/DIR
+        --trials 20 --workers 2 --seed 0 [--trial KEY=VALUE ...] --out results/DIR
     ffhflow eval-sim report RESULTS... --out docs/evaluation_assets
     ffhflow eval-sim choose-epsilon RESULTS... --model-store model_store --model NAME
     ffhflow eval-sim compare RESULTS... --method A --method B [--out FILE.md]
+    ffhflow eval-sim compare RUN_A RUN_B --method M --across-runs
     ffhflow eval-sim temperature --model NAME@V --to VERSION --grasp-temperature T
         [--prior-temperature T] [--model-store model_store] [--to-store DIR] [--note TEXT]
 
@@ -19,10 +20,12 @@ arguments; 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
-from service.errors import GraspServiceError
+from service.errors import GraspServiceError, InvalidInput
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +55,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=4,
         help="random candidates per trial and method simulated for the threshold analysis",
+    )
+    run.add_argument(
+        "--trial",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a lift-test setting other than the default (repeat; e.g. friction=1.0, "
+        "lift_time_s=2.0; the fields of service.sim.trial.TrialSettings)",
     )
     run.add_argument("--workers", type=int, default=2)
     run.add_argument("--seed", type=int, default=0)
@@ -92,6 +103,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="ranking of each method, in --method order (default: the served one; e.g. "
         "eps=0.9, evaluator, no_ranking)",
     )
+    compare.add_argument(
+        "--across-runs",
+        action="store_true",
+        help="exactly two results files: the first --method of the first run against the "
+        "second (or the same) --method of the second run, e.g. one model under two lift tests",
+    )
     compare.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
     compare.set_defaults(_action=_compare)
 
@@ -120,14 +137,17 @@ def _run(args: argparse.Namespace) -> int:
     from service.evaluation.objects import resolve_objects
     from service.evaluation.report import build_report
     from service.evaluation.runner import EvalSettings, run_benchmark
+    from service.sim.trial import TrialSettings
 
     try:
+        trial = TrialSettings(**parse_overrides(args.trial, option="--trial"))
         settings = EvalSettings(
             seed=args.seed,
             trials=args.trials,
             num_samples=args.samples,
             top=args.top,
             label_random=args.label_random,
+            trial=trial,
         )
     except ValidationError as error:
         first = error.errors()[0]
@@ -154,6 +174,30 @@ def _run(args: argparse.Namespace) -> int:
     for object_id, message in report.failed.items():
         sys.stderr.write(f"ffhflow eval-sim: {object_id} failed: {message}\n")
     return 1 if report.failed else 0
+
+
+def parse_overrides(pairs: list[str], *, option: str) -> dict[str, Any]:
+    """``["friction=1.0", "table=false"]`` -> ``{"friction": 1.0, "table": False}``.
+
+    Values are read as JSON (numbers, ``true`` / ``false``), else kept as text; the
+    settings model then validates names and values.
+
+    Raises:
+        InvalidInput: A pair without ``=`` or a key given twice, naming ``option``.
+    """
+    overrides: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InvalidInput(f"{option}: expected KEY=VALUE, got {pair!r}", field=option)
+        if key in overrides:
+            raise InvalidInput(f"{option}: {key} given twice", field=option)
+        try:
+            overrides[key] = json.loads(text)
+        except json.JSONDecodeError:
+            overrides[key] = text
+    return overrides
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -198,7 +242,6 @@ def _choose(args: argparse.Namespace) -> int:
 
 
 def _temperature(args: argparse.Namespace) -> int:
-    from typing import Any
 
     from service.evaluation.manifest_edit import derive_version
     from service.evaluation.methods import method_directory
@@ -224,19 +267,30 @@ def _temperature(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from service.evaluation.compare import compare_markdown
+    from service.evaluation.compare import across_runs, compare_markdown
     from service.evaluation.runner import load_results
 
-    if len(args.method) != 2:
-        sys.stderr.write(f"--method: give exactly two methods, got {len(args.method)}\n")
+    methods = list(args.method)
+    if args.across_runs and len(methods) == 1:
+        methods *= 2  # one method, two runs
+    if len(methods) != 2:
+        sys.stderr.write(f"--method: give exactly two methods, got {len(methods)}\n")
         return 2
     variants = args.variant or ["default", "default"]
     if len(variants) != 2:
         sys.stderr.write(f"--variant: give one per method (two), got {len(variants)}\n")
         return 2
+    if args.across_runs and len(args.results) != 2:
+        sys.stderr.write(f"--across-runs: give exactly two results, got {len(args.results)}\n")
+        return 2
     results = [load_results(path) for path in args.results]
+    a, b = methods
     try:
-        text = compare_markdown(results, args.method[0], args.method[1], (variants[0], variants[1]))
+        if args.across_runs:
+            results, b = across_runs(results[0], results[1], a, b)
+        text = compare_markdown(
+            results, a, b, (variants[0], variants[1]), across_physics=args.across_runs
+        )
     except ValueError as error:
         sys.stderr.write(f"ffhflow eval-sim compare: {error}\n")
         return 2

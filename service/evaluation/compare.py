@@ -198,15 +198,18 @@ def compare(
     a: str,
     b: str,
     variants: tuple[str, str] = (DEFAULT, DEFAULT),
+    *,
+    across_physics: bool = False,
 ) -> tuple[list[PairedRates], list[RankingQuality]]:
     """Both comparisons per group over the trials where both methods ran (results merged as
     the report merges them: same scenes only). ``variants``: as :func:`paired_rates`; the
-    AUROCs do not depend on them.
+    AUROCs do not depend on them. ``across_physics``: as :func:`~.report.merge`.
 
     Raises:
         ValueError: No trial where both methods ran, or a variant neither ran.
+        InvalidInput: The runs' lift tests differ and not ``across_physics``.
     """
-    records = _both_ran(merge(results)["records"], a, b)
+    records = _both_ran(merge(results, across_physics=across_physics)["records"], a, b)
     if not records:
         raise ValueError(f"no trial in these results ran both {a!r} and {b!r}")
     for method, variant in zip((a, b), variants, strict=True):
@@ -219,6 +222,41 @@ def compare(
         [paired_rates(members, a, b, name, variants) for name, members in groups],
         [ranking_quality(members, a, b, name) for name, members in groups],
     )
+
+
+def across_runs(
+    first: Mapping[str, Any], second: Mapping[str, Any], a: str, b: str
+) -> tuple[list[dict[str, Any]], str]:
+    """Method ``a`` of the ``first`` run and ``b`` of the ``second`` as two methods of one
+    result set, for :func:`compare` (with ``across_physics=True``).
+
+    For one method in two runs of the same scenes (``a == b``: another lift test, another
+    patch of the method), ``b`` of the second run is renamed ``"<b> (run 2)"``; only the
+    two methods are kept. Returns the two results and the second method's name.
+
+    Raises:
+        ValueError: A method the run does not hold.
+    """
+    for run, name, which in ((first, a, "first"), (second, b, "second")):
+        if name not in run.get("methods", {}):
+            raise ValueError(f"the {which} results have no method {name!r}")
+    label = f"{b} (run 2)" if a == b else b
+    return [_only(first, a, a), _only(second, b, label)], label
+
+
+def _only(results: Mapping[str, Any], method: str, label: str) -> dict[str, Any]:
+    """A shallow copy of ``results`` holding only ``method``, renamed ``label``."""
+    records = []
+    for record in results["records"]:
+        entries = record.get("methods", {})
+        kept = {label: entries[method]} if method in entries else {}
+        records.append({**record, "methods": kept})
+    return {
+        **results,
+        "methods": {label: results["methods"][method]},
+        "method_order": [label],
+        "records": records,
+    }
 
 
 def _pct(rate: Rate) -> str:
@@ -234,9 +272,11 @@ def compare_markdown(
     a: str,
     b: str,
     variants: tuple[str, str] = (DEFAULT, DEFAULT),
+    *,
+    across_physics: bool = False,
 ) -> str:
     """The two tables of :func:`compare` as Markdown."""
-    rates, quality = compare(results, a, b, variants)
+    rates, quality = compare(results, a, b, variants, across_physics=across_physics)
     ranking = ", ".join(
         f"`{m}` {'served' if v == DEFAULT else v}" for m, v in zip((a, b), variants, strict=True)
     )

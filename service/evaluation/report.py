@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from service.errors import InvalidInput
 from service.evaluation.stats import auroc, spearman, wilson_interval
 from service.evaluation.variants import (
     DEFAULT,
@@ -67,7 +68,7 @@ def _same_scene(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
     return all(a.get(key) == b.get(key) for key in SCENE_KEYS)
 
 
-def merge(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+def merge(results: Sequence[Mapping[str, Any]], *, across_physics: bool = False) -> dict[str, Any]:
     """One result set from several ``results.json``.
 
     A trial (set, object, trial number) that several files hold is kept once, from the
@@ -75,7 +76,16 @@ def merge(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     :data:`SCENE_KEYS`: same seeds, placement and view, as runs with equal settings give),
     those methods join the trial, so a new model run alone compares with an earlier run's
     methods on identical scenes. Methods of a differing scene are dropped with it.
+
+    Runs whose lift test differs (``settings.trial``: friction, lift time, solver, ...) are
+    refused unless ``across_physics``: their success rates are not one table's. Only
+    ``eval-sim compare --across-runs`` passes it, to compare one method across physics.
+
+    Raises:
+        InvalidInput: The runs' ``settings.trial`` differ (and not ``across_physics``).
     """
+    if not across_physics:
+        _check_same_physics(results)
     records: list[dict[str, Any]] = []
     seen: dict[tuple[str, str, int], dict[str, Any]] = {}
     methods: dict[str, Any] = {}
@@ -112,6 +122,24 @@ def merge(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "machines": machines,
         "settings": settings,
     }
+
+
+def physics_differences(results: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Names of the ``settings.trial`` fields that differ between the runs (sorted)."""
+    trials = [dict(r.get("settings", {}).get("trial") or {}) for r in results]
+    keys = sorted({key for trial in trials for key in trial})
+    return [key for key in keys if len({repr(t.get(key)) for t in trials}) > 1]
+
+
+def _check_same_physics(results: Sequence[Mapping[str, Any]]) -> None:
+    differing = physics_differences(results)
+    if differing:
+        raise InvalidInput(
+            f"results: the runs simulated different lift tests (settings.trial differs in "
+            f"{', '.join(differing)}); report them separately, or compare one method across "
+            "them with `ffhflow eval-sim compare A B --method M --across-runs`",
+            field="results",
+        )
 
 
 def _trials(records: Iterable[Mapping[str, Any]], method: str) -> Iterable[Mapping[str, Any]]:

@@ -224,6 +224,29 @@ def test_cli_rejects_bad_arguments(tiny_store, object_folder, tmp_path, capsys):
         resolve_objects(str(tmp_path / "missing"))
 
 
+def test_cli_trial_overrides_reach_the_lift_test(
+    small_run, tiny_store, object_folder, tmp_path, capsys
+):
+    out, _ = small_run
+    run = ["eval-sim", "run", "--method", "heuristic", "--objects", str(object_folder)]
+    run += ["--model-store", str(tiny_store), "--trials", "2", "--label-random", "2", "--quiet"]
+    for bad, named in [("frictionn=1", "frictionn"), ("friction=-1", "friction"), ("x", "--trial")]:
+        assert main([*run, "--trial", bad, "--out", str(tmp_path / "bad")]) == 2
+        assert named in capsys.readouterr().err
+    slow = tmp_path / "slow"
+    assert main([*run, "--workers", "1", "--trial", "lift_time_s=1.0", "--out", str(slow)]) == 0
+    assert load_results(slow)["settings"]["trial"]["lift_time_s"] == 1.0
+    capsys.readouterr()
+    # Other physics: not one table, but one method across the two runs, trial by trial.
+    assert main(["eval-sim", "report", str(out), str(slow), "--out", str(tmp_path / "r")]) == 2
+    assert "lift_time_s" in capsys.readouterr().err
+    across = ["eval-sim", "compare", str(out), str(slow), "--method", "heuristic"]
+    assert main([*across, "--across-runs"]) == 0
+    text = capsys.readouterr().out
+    assert "`heuristic` against `heuristic (run 2)`" in text and "| all | 4 |" in text
+    assert main([*across, "--method", "heuristic"]) == 2  # without it: refused, other physics
+
+
 def test_frames_cloud_on_mesh_and_collision_free_grasps_execute(object_folder):
     """The observed cloud, mapped camera -> world -> object, lies on the object's mesh; and
     grasps the pipeline's check calls collision-free mostly start collision-free in the

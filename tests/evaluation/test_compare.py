@@ -9,7 +9,8 @@ from scipy.stats import binomtest
 
 from service.cli import main
 from service.errors import InvalidInput
-from service.evaluation.compare import compare, compare_markdown
+from service.evaluation.compare import across_runs, compare, compare_markdown
+from service.evaluation.report import merge, physics_differences
 from service.evaluation.stats import mcnemar_exact
 
 REPO = Path(__file__).resolve().parents[2]
@@ -55,12 +56,13 @@ def _record(split, trial, methods, *, set_name=None):
     }
 
 
-def _results(records, methods=("a", "b")):
+def _results(records, methods=("a", "b"), trial=None):
     return {
         "methods": {m: {} for m in methods},
         "method_order": list(methods),
         "records": records,
         "objects": [],
+        "settings": {"trial": trial or {"friction": 0.8, "lift_time_s": 0.5}},
     }
 
 
@@ -145,6 +147,40 @@ def test_compare_refuses_methods_that_never_ran_together_or_unknown_variants():
     both = [_record("similar", 0, {m: _entry(True, [0.5], [-1.0], {}) for m in ("a", "b")})]
     with pytest.raises(ValueError, match="eps=0.3"):
         compare([_results(both)], "a", "b", ("eps=0.3", "default"))
+
+
+def _one_method_run(lifted, trial):
+    """Method "m" on two similar trials (the same scenes in every run), ``lifted`` per trial."""
+    records = [
+        _record("similar", t, {"m": _entry(ok, [0.5, 0.4], [-1.0, -2.0], {0: "success"})})
+        for t, ok in enumerate(lifted)
+    ]
+    return _results(records, methods=("m",), trial=trial)
+
+
+def test_runs_of_other_physics_are_not_merged_but_compared_across_runs():
+    default = {"friction": 0.8, "lift_time_s": 0.5}
+    slower = {"friction": 0.8, "lift_time_s": 2.0}
+    base, other = _one_method_run([True, False], default), _one_method_run([True, True], slower)
+    assert physics_differences([base, other]) == ["lift_time_s"]
+    assert physics_differences([base, _one_method_run([False, False], default)]) == []
+    with pytest.raises(InvalidInput, match="lift_time_s.*--across-runs"):
+        merge([base, other])
+    with pytest.raises(InvalidInput, match="settings.trial"):
+        compare([base, other], "m", "m")
+    runs, label = across_runs(base, other, "m", "m")
+    assert label == "m (run 2)"
+    assert base["method_order"] == ["m"] and "m (run 2)" not in base["records"][0]["methods"]
+    rates, _ = compare(runs, "m", label, across_physics=True)
+    overall = rates[-1]
+    assert (overall.a.successes, overall.b.successes, overall.a_only, overall.b_only) == (
+        1,
+        2,
+        0,
+        1,
+    )
+    with pytest.raises(ValueError, match="second results have no method 'x'"):
+        across_runs(base, other, "m", "x")
 
 
 def test_cli_reproduces_the_documented_lvm4_against_lvm3_test(tmp_path, capsys):

@@ -57,6 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="random candidates per trial and method simulated for the threshold analysis",
     )
     run.add_argument(
+        "--label-free",
+        action="store_true",
+        help="simulate every collision-free candidate (about 4x the simulation): adds the "
+        "oracle variant, the best any ranking of the samples could do",
+    )
+    run.add_argument(
         "--trial",
         action="append",
         default=[],
@@ -147,6 +153,7 @@ def _run(args: argparse.Namespace) -> int:
             num_samples=args.samples,
             top=args.top,
             label_random=args.label_random,
+            label_free=args.label_free,
             trial=trial,
         )
     except ValidationError as error:

@@ -25,6 +25,7 @@ from service.evaluation.variants import (
     EVALUATOR_GRASP,
     EVALUATOR_PRIOR,
     NO_RANKING,
+    ORACLE,
     epsilon_variant,
 )
 
@@ -279,6 +280,7 @@ ABLATION_ROWS = (
     (EVALUATOR_PRIOR, "evaluator + Prior Flow"),
     (EVALUATOR_GRASP, "evaluator + Grasp Flow"),
     (DEFAULT, "served ranking (manifest ε)"),
+    (ORACLE, "oracle: any collision-free sample lifts (`--label-free`)"),
 )
 
 

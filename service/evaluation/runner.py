@@ -59,7 +59,13 @@ from service.evaluation.scene import (
     rotation_angles,
     trial_seeds,
 )
-from service.evaluation.variants import EPSILON_GRID, ranking_variants, shortlist
+from service.evaluation.variants import (
+    EPSILON_GRID,
+    ORACLE,
+    oracle_execution,
+    ranking_variants,
+    shortlist,
+)
 from service.geometry.grasps import GraspBatch
 from service.geometry.render import load_object_mesh
 from service.sim.trial import TrialResult, TrialSettings
@@ -91,6 +97,10 @@ class EvalSettings(BaseModel):
     label_random: int = Field(default=4, ge=0)
     """Random candidates per trial and method simulated for the collision / stability
     analysis (0 turns it off)."""
+    label_free: bool = False
+    """Simulate every candidate the pipeline's check lets through (about 4x the simulation of
+    a default run for the lvm), which adds the ``oracle`` variant: the best any ranking of
+    the method's samples could do. Every other variant's outcome is unchanged."""
     epsilons: tuple[float, ...] = EPSILON_GRID
     """The ε sweep of the ablation."""
     trial: TrialSettings = Field(default_factory=TrialSettings)
@@ -235,6 +245,10 @@ def _method_record(
             "reason": reason,
             "success": outcome == "success",
         }
+    if settings.label_free:
+        free_in_order = [int(c) for c in np.flatnonzero(~candidates.in_collision)]
+        labels = {c: simulate(c).label for c in free_in_order}
+        executions[ORACLE] = oracle_execution(labels, free_in_order)
     count = len(candidates)
     extra: list[int] = []
     if settings.label_random > 0:

@@ -11,6 +11,10 @@ grasp each variant would pick. Names:
 | ``evaluator+prior`` | ε·evaluator + (1 − ε)·minmax(log p(z∣x)), ε of the manifest (lvm only) |
 | ``evaluator+grasp`` | ε·evaluator + (1 − ε)·minmax(log p(g∣z)), manifest ε (= ``default``) |
 | ``eps=0.0`` … ``eps=1.0`` | the same fusion swept over ε (``eps=0.0``: Grasp Flow alone) |
+| ``oracle`` | with ``label_free`` only: a lifting collision-free candidate if any lifts |
+
+``oracle`` is not an order: with every collision-free candidate simulated it is the best any
+ranking of these samples could do (:func:`oracle_execution`).
 
 Sorting is stable, so ties keep the method's order. The heuristic has only ``default`` (its
 sampling order is already random); the cVAE has no likelihood, so only ``default``
@@ -19,7 +23,7 @@ sampling order is already random); the cVAE has no likelihood, so only ``default
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +36,7 @@ NO_RANKING = "no_ranking"
 EVALUATOR = "evaluator"
 EVALUATOR_PRIOR = "evaluator+prior"
 EVALUATOR_GRASP = "evaluator+grasp"
+ORACLE = "oracle"
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(11))
 """ε values of the sweep: 0, 0.1, ..., 1."""
 
@@ -109,3 +114,44 @@ def ranking_variants(
 def shortlist(order: IntArray, in_collision: BoolArray, top: int) -> list[int]:
     """The first ``top`` candidates of ``order`` that the collision check let through."""
     return [int(i) for i in order if not in_collision[i]][:top]
+
+
+def oracle_execution(labels: Mapping[int, str], free: Sequence[int]) -> dict[str, object]:
+    """The ``oracle`` variant's record: what a perfect ranking of the candidates would execute.
+
+    Arguments:
+        labels: Simulator label (``success`` / ``failure`` / ``collision``) of every
+            candidate in ``free`` (and maybe others).
+        free: Indices of the candidates the pipeline's check let through, in the method's
+            order.
+
+    Returns:
+        A record shaped like the other variants' (``tried``, ``executed``, ``outcome``,
+        ``reason``, ``success``): the first lifting candidate if any lifts, else the first
+        executable one (a failure), else none.
+
+    Raises:
+        KeyError: A candidate of ``free`` without a label.
+    """
+    tried = [int(c) for c in free]
+    lifted = [c for c in tried if labels[c] == "success"]
+    executable = [c for c in tried if labels[c] != "collision"]
+    outcome: str
+    executed: int | None
+    reason: str | None
+    if not tried:
+        outcome, executed = "no_candidate", None
+        reason = "all candidates in collision (pipeline check)"
+    elif lifted:
+        outcome, executed, reason = "success", lifted[0], None
+    elif executable:
+        outcome, executed, reason = "failure", executable[0], "no collision-free candidate lifts"
+    else:
+        outcome, executed, reason = "no_executable", None, "all collide in the simulator"
+    return {
+        "tried": tried,
+        "executed": executed,
+        "outcome": outcome,
+        "reason": reason,
+        "success": outcome == "success",
+    }

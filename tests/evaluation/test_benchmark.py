@@ -119,6 +119,31 @@ def test_determinism_across_workers_and_resume(small_run, tiny_store, object_fol
     assert other_seed.results["records"][0]["methods"]["heuristic"]["candidates"] != first
 
 
+def test_label_free_adds_the_oracle_and_changes_nothing_else(small_run, tiny_store, object_folder):
+    _, report = small_run
+    objects = resolve_objects(str(object_folder))[:1]
+    labelled = run_benchmark(
+        objects,
+        METHODS,
+        model_store=tiny_store,
+        out_dir=object_folder.parent / "label_free",
+        settings=SETTINGS.model_copy(update={"label_free": True}),
+    )
+    before = [r for r in report.results["records"] if r["object"] == objects[0].id]
+    for old, new in zip(before, labelled.results["records"], strict=True):
+        for name, entry in new["methods"].items():
+            oracle = entry["variants"].pop("oracle")
+            assert entry["variants"] == old["methods"][name]["variants"]
+            free = [
+                i for i, flagged in enumerate(entry["candidates"]["in_collision"]) if not flagged
+            ]
+            assert oracle["tried"] == free and all(str(i) in entry["sim"] for i in free)
+            lifted = [i for i in free if entry["sim"][str(i)]["label"] == "success"]
+            assert oracle["success"] == bool(lifted)
+            assert oracle["executed"] == (lifted[0] if lifted else oracle["executed"])
+            assert all(oracle["success"] or not v["success"] for v in entry["variants"].values())
+
+
 def test_report_and_cli(small_run, tmp_path):
     out, _ = small_run
     assert main(["eval-sim", "report", str(out / "results.json"), "--out", str(tmp_path)]) == 0

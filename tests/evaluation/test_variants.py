@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from service.evaluation.variants import (
     DEFAULT,
@@ -10,6 +11,7 @@ from service.evaluation.variants import (
     EVALUATOR_GRASP,
     EVALUATOR_PRIOR,
     NO_RANKING,
+    oracle_execution,
     ranking_variants,
     shortlist,
 )
@@ -59,3 +61,25 @@ def test_shortlist_skips_collisions_and_keeps_the_top():
     flags = np.array([True, False, False, False])  # candidate 0 collides
     assert shortlist(order, flags, 2) == [3, 2]
     assert shortlist(order, np.ones(4, dtype=bool), 20) == []
+
+
+def test_oracle_executes_a_lifting_candidate_if_any_lifts():
+    labels = {3: "collision", 5: "failure", 7: "success", 9: "success", 1: "success"}
+    best = oracle_execution(labels, [3, 5, 7, 9])  # 1 is not collision-free: not a choice
+    assert best == {
+        "tried": [3, 5, 7, 9],
+        "executed": 7,
+        "outcome": "success",
+        "reason": None,
+        "success": True,
+    }
+    none_lifts = oracle_execution(labels, [3, 5])
+    assert (none_lifts["executed"], none_lifts["outcome"], none_lifts["success"]) == (
+        5,
+        "failure",
+        False,
+    )
+    assert oracle_execution(labels, [3])["outcome"] == "no_executable"
+    assert oracle_execution(labels, [])["outcome"] == "no_candidate"
+    with pytest.raises(KeyError):
+        oracle_execution(labels, [4])

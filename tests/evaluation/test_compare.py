@@ -311,3 +311,35 @@ def test_the_documented_robust_label_candidate_numbers():
     assert fresh["settings"]["seed"] == 1
     rows, _ = compare([fresh], "ffhflow-lvm@12", "ffhflow-lvm@7")
     assert _counts(rows, "ycb") == (56, 56, 27, 27)
+
+
+def test_the_documented_physics_sensitivity_numbers():
+    """docs/evaluation.md "Is it the simulator?": lvm/7 on the similar scenes of eval_v7 under
+    other lift tests (one setting at a time, then all five), trial by trial against the
+    default lift test; trials whose scene differs (the object settles elsewhere) drop out."""
+    from service.evaluation.runner import load_results
+
+    base = load_results(RESULTS / "eval_v7_t20.json.gz")
+    expected = {  # variant: (trials, default lifted, variant lifted, only default, only variant)
+        "friction_1.0": (223, 95, 110, 16, 31),
+        "lift_2s": (240, 98, 94, 11, 7),
+        "iter_100": (237, 97, 106, 11, 20),
+        "spin_0.006": (238, 96, 99, 9, 12),
+        "generous": (227, 94, 143, 13, 62),
+    }
+    for variant, counts in expected.items():
+        other = load_results(RESULTS / f"eval_v7_physics_{variant}_similar_t20.json.gz")
+        assert other["settings"]["trial"] != base["settings"]["trial"], variant
+        runs, label = across_runs(base, other, "ffhflow-lvm@7", "ffhflow-lvm@7")
+        rows, _ = compare(runs, "ffhflow-lvm@7", label, across_physics=True)
+        row = next(r for r in rows if r.group == "similar")
+        assert (row.a.trials, *_counts(rows, "similar")) == counts, variant
+    generous = load_results(RESULTS / "eval_v7_physics_generous_similar_t20.json.gz")
+    assert generous["settings"]["trial"] == {
+        **base["settings"]["trial"],
+        "friction": 1.2,
+        "spinning_friction_m": 0.006,
+        "solver_iterations": 100,
+        "lift_time_s": 2.0,
+        "squeeze_time_s": 0.3,
+    }

@@ -343,3 +343,34 @@ def test_the_documented_physics_sensitivity_numbers():
         "lift_time_s": 2.0,
         "squeeze_time_s": 0.3,
     }
+
+
+def test_the_documented_ranking_headroom_numbers():
+    """docs/evaluation.md "Is it the ranking?": lvm/7 on the 640 scenes with every
+    collision-free sample simulated (--label-free): the served outcomes are eval_v7's, trial
+    by trial; a lifting sample exists in 82.5 / 40.0 / 68.8 % of the trials; the evaluator
+    separates the samples at AUROC 0.544 on similar."""
+    from benchmarks.ranking_headroom import random_rate
+    from service.evaluation.report import success_rate
+    from service.evaluation.runner import load_results
+
+    base = load_results(RESULTS / "eval_v7_t20.json.gz")
+    labelled = load_results(RESULTS / "eval_v7_oracle_t20.json.gz")
+    assert (
+        labelled["settings"]["label_free"]
+        and labelled["settings"]["trial"] == (base["settings"]["trial"])
+    )
+    method = "ffhflow-lvm@7"
+    runs, label = across_runs(base, labelled, method, method)
+    rows, quality = compare(runs, method, label)  # the same lift test: no across_physics
+    assert all(r.a_only == r.b_only == 0 for r in rows)
+    similar = next(q for q in quality if q.group == "similar")
+    assert similar.paired and similar.candidates[0] == 6289
+    assert round(similar.auroc[1], 3) == 0.544
+    expected = {"similar": (198, 240, 24.6), "novel": (96, 240, 6.7), "ycb": (110, 160, 19.8)}
+    for set_name, (lifted, trials, random) in expected.items():
+        records = [r for r in labelled["records"] if r["set"] == set_name]
+        rate = success_rate(records, method, "oracle")
+        assert (rate.successes, rate.trials) == (lifted, trials), set_name
+        entries = [r.get("methods", {}).get(method, {}) for r in records]
+        assert round(random_rate(entries), 1) == random, set_name

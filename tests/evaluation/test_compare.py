@@ -374,3 +374,27 @@ def test_the_documented_ranking_headroom_numbers():
         assert (rate.successes, rate.trials) == (lifted, trials), set_name
         entries = [r.get("methods", {}).get(method, {}) for r in records]
         assert round(random_rate(entries), 1) == random, set_name
+
+
+def test_the_documented_generous_lift_test_table():
+    """docs/evaluation.md "Is it the simulator?": the three generators on the 640 scenes
+    under the generous lift test, and lvm/7 equal to the similar-only generous run."""
+    from service.evaluation.report import success_rate
+    from service.evaluation.runner import load_results
+
+    generous = load_results(RESULTS / "eval_generous_t20.json.gz")
+    assert generous["settings"]["trial"]["friction"] == 1.2
+    expected = {  # method: lifted on similar, novel, ycb, novel split (of 240, 240, 160, 400)
+        "heuristic": (97, 54, 56, 110),
+        "ffhflow-lvm@7": (149, 61, 80, 141),
+        "ffhnet-cvae": (151, 76, 81, 157),
+    }
+    records = generous["records"]
+    for method, counts in expected.items():
+        groups = [[r for r in records if r["set"] == s] for s in ("similar", "novel", "ycb")]
+        groups.append([r for r in records if r["split"] == "novel"])
+        assert tuple(success_rate(g, method).successes for g in groups) == counts, method
+    similar_only = load_results(RESULTS / "eval_v7_physics_generous_similar_t20.json.gz")
+    runs, label = across_runs(generous, similar_only, "ffhflow-lvm@7", "ffhflow-lvm@7")
+    rows, _ = compare(runs, "ffhflow-lvm@7", label)
+    assert _counts(rows, "similar") == (149, 149, 0, 0)

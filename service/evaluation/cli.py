@@ -249,7 +249,6 @@ def _choose(args: argparse.Namespace) -> int:
 
 
 def _temperature(args: argparse.Namespace) -> int:
-
     from service.evaluation.manifest_edit import derive_version
     from service.evaluation.methods import method_directory
 

@@ -398,3 +398,21 @@ def test_the_documented_generous_lift_test_table():
     runs, label = across_runs(generous, similar_only, "ffhflow-lvm@7", "ffhflow-lvm@7")
     rows, _ = compare(runs, "ffhflow-lvm@7", label)
     assert _counts(rows, "similar") == (149, 149, 0, 0)
+
+
+def test_the_documented_generous_headroom_numbers():
+    """docs/evaluation.md "Is it the ranking?": under the generous lift test lvm/7's samples
+    hold a lifting grasp in 91.2 % of the similar trials; its evaluator ranks them at chance."""
+    from service.evaluation.report import success_rate
+    from service.evaluation.runner import load_results
+
+    generous = load_results(RESULTS / "eval_generous_t20.json.gz")
+    labelled = load_results(RESULTS / "eval_v7_oracle_generous_similar_t20.json.gz")
+    assert labelled["settings"]["trial"] == generous["settings"]["trial"]
+    rate = success_rate(labelled["records"], "ffhflow-lvm@7", "oracle")
+    assert (rate.successes, rate.trials) == (219, 240)
+    runs, label = across_runs(generous, labelled, "ffhflow-lvm@7", "ffhflow-lvm@7")
+    rows, quality = compare(runs, "ffhflow-lvm@7", label)
+    assert _counts(rows, "similar") == (149, 149, 0, 0)
+    similar = next(q for q in quality if q.group == "similar")
+    assert similar.lifted[1] == 3022 and round(similar.auroc[1], 3) == 0.498

@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run.add_argument(
         "--label-free",
         action="store_true",
-        help="simulate every collision-free candidate (about 4x the simulation): adds the "
+        help="simulate every collision-free candidate (about 3x the simulation): adds the "
         "oracle variant, the best any ranking of the samples could do",
     )
     run.add_argument(

@@ -61,7 +61,9 @@ from service.evaluation.scene import (
 )
 from service.evaluation.variants import (
     EPSILON_GRID,
+    NO_CANDIDATE_REASON,
     ORACLE,
+    execution_record,
     oracle_execution,
     ranking_variants,
     shortlist,
@@ -98,8 +100,8 @@ class EvalSettings(BaseModel):
     """Random candidates per trial and method simulated for the collision / stability
     analysis (0 turns it off)."""
     label_free: bool = False
-    """Simulate every candidate the pipeline's check lets through (about 4x the simulation of
-    a default run for the lvm), which adds the ``oracle`` variant: the best any ranking of
+    """Simulate every candidate the pipeline's check lets through (about 3x the simulation of
+    a default run for lvm/7), which adds the ``oracle`` variant: the best any ranking of
     the method's samples could do. Every other variant's outcome is unchanged."""
     epsilons: tuple[float, ...] = EPSILON_GRID
     """The ε sweep of the ablation."""
@@ -233,22 +235,16 @@ def _method_record(
                 executed = candidate
                 break
         if not listed:
-            outcome, reason = "no_candidate", "all candidates in collision (pipeline check)"
+            outcome, reason = "no_candidate", NO_CANDIDATE_REASON
         elif executed is None:
             outcome, reason = "no_executable", f"top {len(listed)} all collide in the simulator"
         else:
             outcome, reason = cache[executed].label, cache[executed].failure_reason
-        executions[variant.name] = {
-            "tried": tried,
-            "executed": executed,
-            "outcome": outcome,
-            "reason": reason,
-            "success": outcome == "success",
-        }
+        executions[variant.name] = execution_record(tried, executed, outcome, reason)
+    free = np.flatnonzero(~candidates.in_collision)
     if settings.label_free:
-        free_in_order = [int(c) for c in np.flatnonzero(~candidates.in_collision)]
-        labels = {c: simulate(c).label for c in free_in_order}
-        executions[ORACLE] = oracle_execution(labels, free_in_order)
+        labels = {int(c): simulate(int(c)).label for c in free}
+        executions[ORACLE] = oracle_execution(labels, free.tolist())
     count = len(candidates)
     extra: list[int] = []
     if settings.label_random > 0:
@@ -260,7 +256,6 @@ def _method_record(
     for candidate, result in cache.items():
         if result.label == "success":
             successes.append(grasps_object[[candidate]])
-    free = np.flatnonzero(~candidates.in_collision)
     default = shortlist(np.arange(count), candidates.in_collision, settings.top)
     if default:
         shortlisted.append(grasps_object[default])

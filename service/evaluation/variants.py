@@ -116,6 +116,23 @@ def shortlist(order: IntArray, in_collision: BoolArray, top: int) -> list[int]:
     return [int(i) for i in order if not in_collision[i]][:top]
 
 
+NO_CANDIDATE_REASON = "all candidates in collision (pipeline check)"
+
+
+def execution_record(
+    tried: Sequence[int], executed: int | None, outcome: str, reason: str | None
+) -> dict[str, object]:
+    """One variant's record in ``results.json``: the candidates tried in order, the one
+    executed (None: none was), the outcome and its reason."""
+    return {
+        "tried": list(tried),
+        "executed": executed,
+        "outcome": outcome,
+        "reason": reason,
+        "success": outcome == "success",
+    }
+
+
 def oracle_execution(labels: Mapping[int, str], free: Sequence[int]) -> dict[str, object]:
     """The ``oracle`` variant's record: what a perfect ranking of the candidates would execute.
 
@@ -140,18 +157,11 @@ def oracle_execution(labels: Mapping[int, str], free: Sequence[int]) -> dict[str
     executed: int | None
     reason: str | None
     if not tried:
-        outcome, executed = "no_candidate", None
-        reason = "all candidates in collision (pipeline check)"
+        outcome, executed, reason = "no_candidate", None, NO_CANDIDATE_REASON
     elif lifted:
         outcome, executed, reason = "success", lifted[0], None
     elif executable:
         outcome, executed, reason = "failure", executable[0], "no collision-free candidate lifts"
     else:
         outcome, executed, reason = "no_executable", None, "all collide in the simulator"
-    return {
-        "tried": tried,
-        "executed": executed,
-        "outcome": outcome,
-        "reason": reason,
-        "success": outcome == "success",
-    }
+    return execution_record(tried, executed, outcome, reason)

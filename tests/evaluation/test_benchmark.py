@@ -140,7 +140,8 @@ def test_label_free_adds_the_oracle_and_changes_nothing_else(small_run, tiny_sto
             assert oracle["tried"] == free and all(str(i) in entry["sim"] for i in free)
             lifted = [i for i in free if entry["sim"][str(i)]["label"] == "success"]
             assert oracle["success"] == bool(lifted)
-            assert oracle["executed"] == (lifted[0] if lifted else oracle["executed"])
+            executable = [i for i in free if entry["sim"][str(i)]["label"] != "collision"]
+            assert oracle["executed"] == (lifted or executable or [None])[0]
             assert all(oracle["success"] or not v["success"] for v in entry["variants"].values())
 
 

@@ -62,6 +62,12 @@ class RankingQuality:
     """``a``'s and ``b``'s evaluator AUROC (NaN without both classes)."""
     paired: bool
     """The candidates are the same for both methods (matched; labels pooled)."""
+    simulated_twice: int = 0
+    """Paired only: candidates that both methods' runs simulated."""
+    relabelled: int = 0
+    """Of those, the ones whose two simulations disagree (the AUROCs count ``a``'s label).
+    A grasp's outcome can depend on the grasps simulated before it in the same world, and
+    the two rankings simulate in different orders (docs/evaluation.md)."""
 
 
 def _groups(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Mapping[str, Any]]]]:
@@ -175,9 +181,13 @@ def ranking_quality(
     # trials without candidates on both sides (no view) do not decide pairing
     paired = any(ca for ca, _ in per_trial) and all(ca.keys() == cb.keys() for ca, cb in per_trial)
     scores: list[tuple[list[float], list[float]]] = [([], []), ([], [])]
+    twice = relabelled = 0
     for ca, cb in per_trial:
         own = [{k: v[2] for k, v in ca.items()}, {k: v[2] for k, v in cb.items()}]
         if paired:
+            both = [k for k in own[0] if own[0][k] is not None and own[1][k] is not None]
+            twice += len(both)
+            relabelled += sum(own[0][k] != own[1][k] for k in both)
             pooled = {k: own[0][k] or own[1][k] for k in own[0]}
             own = [pooled, pooled]
         for side, candidates in enumerate((ca, cb)):
@@ -190,6 +200,8 @@ def ranking_quality(
         lifted=(len(scores[0][0]), len(scores[1][0])),
         auroc=(auroc(*scores[0]), auroc(*scores[1])),
         paired=paired,
+        simulated_twice=twice,
+        relabelled=relabelled,
     )
 
 
@@ -305,6 +317,14 @@ def compare_markdown(
             f"{_num(q.auroc[1])} |"
             for q in quality
         ]
+        overall = quality[-1]  # the last group is all trials
+        if overall.simulated_twice:
+            share = 100 * overall.relabelled / overall.simulated_twice
+            lines += [
+                "",
+                f"Simulated by both: {overall.simulated_twice} candidates; the two labels differ "
+                f"for {overall.relabelled} ({share:.1f} %), counted as `{a}`'s in both AUROCs.",
+            ]
     else:
         lines += [
             f"| trials | `{a}` lifted / candidates | `{a}` AUROC | `{b}` lifted / candidates "

@@ -122,6 +122,27 @@ def test_paired_counts_and_pooled_labels():
     assert {r.group: r.a.successes for r in variant_rates}["similar"] == 0
 
 
+def test_candidates_simulated_by_both_runs_count_their_disagreements():
+    # The same three candidates; 0 simulated by both (agreeing), 1 by both (a: success,
+    # b: failure), 2 by b only. a's label counts in both AUROCs; the disagreement is reported.
+    lls = [-1.0, -2.0, -3.0]
+    record = _record(
+        "similar",
+        0,
+        {
+            "a": _entry(True, [0.9, 0.5, 0.1], lls, {0: "failure", 1: "success"}),
+            "b": _entry(False, [0.1, 0.5, 0.9], lls, {0: "failure", 1: "failure", 2: "failure"}),
+        },
+    )
+    _, quality = compare([_results([record])], "a", "b")
+    overall = quality[-1]
+    assert overall.group == "all" and overall.paired
+    assert (overall.simulated_twice, overall.relabelled) == (2, 1)
+    assert overall.lifted == (1, 1)  # candidate 1 takes a's label, success, for both
+    text = compare_markdown([_results([record])], "a", "b")
+    assert "Simulated by both: 2 candidates; the two labels differ for 1 (50.0 %)" in text
+
+
 def test_unpaired_when_the_candidates_differ():
     records = [
         _record(
@@ -416,3 +437,30 @@ def test_the_documented_generous_headroom_numbers():
     assert _counts(rows, "similar") == (149, 149, 0, 0)
     similar = next(q for q in quality if q.group == "similar")
     assert similar.lifted[1] == 3022 and round(similar.auroc[1], 3) == 0.498
+
+
+def test_the_documented_onpolicy_only_evaluator_numbers():
+    """docs/evaluation.md "An evaluator of lvm/7's own samples": candidates 14 (pose) and 15
+    (pose and joints), trained on lvm/7's simulated samples only, against lvm/7 on the same
+    640 scenes, with every collision-free sample labelled by the label-free run: a better
+    AUROC on similar, no better served grasp; about 2 % of the grasps simulated twice
+    change their label."""
+    from service.evaluation.runner import load_results
+
+    oracle, candidates = (
+        load_results(RESULTS / name)
+        for name in ("eval_v7_oracle_t20.json.gz", "eval_v14_v15_t20.json.gz")
+    )
+    expected = {  # version: similar, all (counts), p over all, similar AUROCs, relabelled / twice
+        14: ((85, 98, 32, 45), (157, 187, 61, 91), 0.018, (0.636, 0.544), (48, 2539)),
+        15: ((97, 98, 36, 37), (182, 187, 76, 81), 0.75, (0.629, 0.543), (39, 2455)),
+    }
+    for version, (similar, overall, p_all, aurocs, relabelled) in expected.items():
+        rates, quality = compare([oracle, candidates], f"ffhflow-lvm@{version}", "ffhflow-lvm@7")
+        assert _counts(rates, "similar") == similar, version
+        assert _counts(rates, "all") == overall, version
+        assert round(next(r for r in rates if r.group == "all").p_value, 3) == p_all, version
+        q = {x.group: x for x in quality}
+        assert q["similar"].paired and q["similar"].candidates == (6289, 6289)
+        assert tuple(round(a, 3) for a in q["similar"].auroc) == aurocs, version
+        assert (q["all"].relabelled, q["all"].simulated_twice) == relabelled, version

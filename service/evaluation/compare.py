@@ -65,9 +65,9 @@ class RankingQuality:
     simulated_twice: int = 0
     """Paired only: candidates that both methods' runs simulated."""
     relabelled: int = 0
-    """Of those, the ones whose two simulations disagree (the AUROCs count ``a``'s label).
-    A grasp's outcome can depend on the grasps simulated before it in the same world, and
-    the two rankings simulate in different orders (docs/evaluation.md)."""
+    """Of those, the ones whose two simulations disagree (the AUROCs count ``a``'s label):
+    the same grasp in the same scene, simulated on two machines whose floating point
+    differs in the last bits, can get another label (about 2 %, docs/evaluation.md)."""
 
 
 def _groups(records: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Mapping[str, Any]]]]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 from types import ModuleType
 
@@ -45,10 +46,25 @@ def random_poses(n: int, rng: np.random.Generator) -> np.ndarray:
 
 def test_committed_json_is_up_to_date() -> None:
     tool = exporter()
-    assert JSON.read_text() == tool.render(tool.build_geometry()), (
+    committed = json.loads(JSON.read_text())
+    assert tool.same_geometry(committed, json.loads(tool.render(tool.build_geometry()))), (
         "hand_geometry.json is stale: run clients/python/tools/export_hand_geometry.py"
     )
+
     assert tool.main(["--check"]) == 0
+
+
+def test_the_rounding_tolerance_still_sees_a_real_change(tmp_path: Path) -> None:
+    tool = exporter()
+    text = JSON.read_text()
+    committed = json.loads(text)
+    assert tool.same_geometry(committed, committed)
+    changed_text = text.replace("0.9635581854171927", "0.9635581864171927", 1)
+    changed = json.loads(changed_text)
+    assert changed != committed and not tool.same_geometry(committed, changed)
+    stale = tmp_path / "hand_geometry.json"
+    stale.write_text(changed_text)
+    assert tool.main(["--check", "--out", str(stale)]) == 1
 
 
 def test_client_fk_matches_service_fk() -> None:

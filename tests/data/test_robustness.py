@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.data.datagen import load_object_grasps
+from service.data.datagen import LABELS, load_object_grasps
 from service.data.heuristic import GRASP_OFFSET_M
 from service.data.objects import generate_object_set
 from service.data.robustness import (
@@ -32,8 +32,17 @@ pytest.importorskip("pybullet")
 
 SIMILAR = "similar_box_0000"
 TRAIN = "train_box_0000"
-SUCCESSES = {TRAIN: 3, SIMILAR: 3}
-"""Successes of the 16 grasps of each object (seed 0; pinned so a change shows)."""
+
+
+def successes(dataset: Path, object_id: str) -> int:
+    """Successes among the object's simulated grasps. Read from the data, not pinned: one
+    contact-rich lift can end the other way on another CPU (measured: 2 instead of 3 of the
+    train box's 16 on a Xeon whose floating point differs in the last bits)."""
+    count = int(
+        np.sum(np.asarray(load_object_grasps(dataset, object_id).label) == LABELS.index("success"))
+    )
+    assert count > 0, f"{object_id}: no success to re-execute; the test needs one"
+    return count
 
 
 @pytest.fixture(scope="module")
@@ -91,22 +100,23 @@ def test_unchanged_successes_lift_again_and_files_resume(
     # No perturbation: the same trial world as the data generation must lift every success
     # again (the simulator is deterministic) -- a wrong spawn pose or trial setting fails here.
     still = RobustnessSettings(checks=1, shift_m=0.0, angle_rad=0.0)
+    n = successes(dataset, SIMILAR)
     summary = run_robustness(dataset, sample_objects, still, splits=["similar"])
-    assert (summary.objects, summary.successes, summary.computed) == (1, SUCCESSES[SIMILAR], 1)
+    assert (summary.objects, summary.successes, summary.computed) == (1, n, 1)
     result = read_robustness(dataset, SIMILAR)
-    assert result is not None and result.lifted.shape == (SUCCESSES[SIMILAR], 1)
+    assert result is not None and result.lifted.shape == (n, 1)
     assert result.lifted.all()
     stored = load_object_grasps(dataset, SIMILAR)
     assert (np.asarray(stored.label)[result.grasp_index] == 0).all()  # the successes' rows
     assert summary.robust_share[1.0] == 1.0
     again = run_robustness(dataset, sample_objects, still, splits=["similar"])
-    assert again.computed == 0 and again.successes == SUCCESSES[SIMILAR]  # from the file
+    assert again.computed == 0 and again.successes == n  # from the file
 
     moved = RobustnessSettings(checks=3, shift_m=0.02, angle_rad=0.2)
     first = run_robustness(dataset, sample_objects, moved, splits=["similar"])
     assert first.computed == 1  # other settings: recomputed
     lifted = read_robustness(dataset, SIMILAR)
-    assert lifted is not None and lifted.lifted.shape == (SUCCESSES[SIMILAR], 3)
+    assert lifted is not None and lifted.lifted.shape == (n, 3)
     (dataset / "similar" / SIMILAR / ROBUSTNESS_FILE).unlink()
     run_robustness(dataset, sample_objects, moved, splits=["similar"])
     repeat = read_robustness(dataset, SIMILAR)
@@ -128,7 +138,9 @@ def test_cli_and_refusals(dataset: Path, sample_objects: Path, tmp_path: Path) -
         "--limit", "1", "--checks", "1", "--quiet",
     )  # fmt: skip
     assert code == 0, err
-    assert f"1 objects (1 computed now), {SUCCESSES[TRAIN]} successes re-executed x 1" in out
+    assert (
+        f"1 objects (1 computed now), {successes(dataset, TRAIN)} successes re-executed x 1" in out
+    )
     assert (dataset / "train" / TRAIN / ROBUSTNESS_FILE).is_file()
     other = tmp_path / "other_objects"
     generate_object_set(other, counts={"train": 1, "similar": 0, "novel": 0}, seed=3)

@@ -111,7 +111,9 @@ def test_invertibility(case_and_flow):
     with torch.no_grad():
         u, log_det = flow(x, context)
         x_back, log_det_inverse = flow.inverse(u, context)
-    assert torch.allclose(x_back, x, atol=1e-5), (x_back - x).abs().max()
+    # float32 through every block and back: 1.3e-5 on one Xeon (lvm_paper's grasp flow),
+    # under 1e-5 on another; an inverse that is wrong is off by orders of magnitude more
+    assert torch.allclose(x_back, x, atol=5e-5), (x_back - x).abs().max()
     assert torch.allclose(log_det + log_det_inverse, torch.zeros(8), atol=1e-3)
 
 

@@ -99,6 +99,25 @@ def render(document: dict[str, Any]) -> str:
     return json.dumps(document, indent=1) + "\n"
 
 
+TOLERANCE = 1e-12
+"""Numbers closer than this count as equal in ``--check``: the last bits of the forward
+kinematics differ between CPUs (a zero is -1.64e-17 on one Xeon, -1.44e-17 on another)."""
+
+
+def same_geometry(a: object, b: object, tolerance: float = TOLERANCE) -> bool:
+    """Equal JSON trees, numbers within ``tolerance``."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_geometry(a[k], b[k], tolerance) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(
+            same_geometry(x, y, tolerance) for x, y in zip(a, b, strict=True)
+        )
+    if isinstance(a, float) or isinstance(b, float):
+        numbers = isinstance(a, int | float) and isinstance(b, int | float)
+        return numbers and abs(float(a) - float(b)) <= tolerance  # type: ignore[arg-type]
+    return a == b
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=OUTPUT, help="where to write the JSON")
@@ -110,8 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     text = render(build_geometry())
     if args.check:
-        current = args.out.read_text() if args.out.is_file() else ""
-        if current != text:
+        current = json.loads(args.out.read_text()) if args.out.is_file() else None
+        if not same_geometry(current, json.loads(text)):
             sys.stderr.write(f"{args.out} is stale: run {Path(__file__).name}\n")
             return 1
         return 0

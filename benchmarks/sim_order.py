@@ -1,0 +1,124 @@
+"""Experiment: does a grasp's simulated outcome depend on the grasps executed before it?
+
+Why: two rankings of the very same samples execute them in different orders, and about 2 %
+of the grasps simulated in both runs got the other label (docs/evaluation.md, "The
+simulator's label of a grasp depends on what ran before it"). ``TrialWorld.run`` executes a
+trial's grasps one after another in one PyBullet world, restoring a state saved after the
+object settled between them. This script separates the order from everything else: for the
+first ``--objects`` finished objects of a dataset, up to ``--per-object`` of its executed
+grasps are run three ways in the dataset's own trial settings and spawn pose:
+
+* **forward**: all in one world, in stored order (what datagen did);
+* **reversed**: all in one fresh world, in reverse order;
+* **isolated**: each alone in its own fresh world (no predecessor at all).
+
+It prints how often the labels differ between the three, and the cost of a fresh world
+(load and settle) against a grasp's simulation. Seeded; one process.
+
+Measured 2026-12-18 (25 objects, 372 grasps, 693 s): 0 labels differ in any of the three
+comparisons; a fresh world costs 93 ms, a grasp 579 ms. The order is not the cause: the two
+runs compared were made on two machines (docs/evaluation.md).
+
+Run::
+
+    python benchmarks/sim_order.py --dataset data/onpolicy_lvm7 --objects 10 --per-object 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from service.data.datagen import LABELS, load_object_grasps
+from service.geometry.grasps import GraspBatch
+from service.sim.trial import TrialSettings, TrialWorld
+
+
+def _executed(
+    dataset: Path, object_id: str, per_object: int, rng: np.random.Generator
+) -> GraspBatch | None:
+    stored = load_object_grasps(dataset, object_id)
+    label = np.asarray(stored.label)
+    executed = np.flatnonzero(
+        (label == LABELS.index("success")) | (label == LABELS.index("failure"))
+    )
+    if not len(executed):
+        return None
+    pick = np.sort(rng.choice(executed, size=min(per_object, len(executed)), replace=False))
+    return stored.grasps[pick]
+
+
+def run(args: argparse.Namespace) -> dict[str, float]:
+    info = json.loads((args.dataset / "dataset.json").read_text())
+    settings = TrialSettings(**info["settings"]["trial"])
+    folders = sorted(
+        f for f in (args.dataset / args.split).iterdir() if (f / "done.json").is_file()
+    )[: args.objects]
+    rng = np.random.default_rng(args.seed)
+    counts = {"grasps": 0, "forward_vs_reversed": 0, "forward_vs_isolated": 0}
+    counts |= {"reversed_vs_isolated": 0, "build_s": 0.0, "builds": 0, "sim_s": 0.0, "sims": 0}
+    for folder in folders:
+        grasps = _executed(args.dataset, folder.name, args.per_object, rng)
+        if grasps is None:
+            continue
+        urdf = args.objects_root / args.split / folder.name / "model.urdf"
+        n = len(grasps)
+        with TrialWorld(urdf, settings, object_pose=np.eye(4)) as world:
+            start = time.perf_counter()
+            forward = [r.label for r in world.run(grasps)]
+            counts["sim_s"] += time.perf_counter() - start
+            counts["sims"] += n
+        with TrialWorld(urdf, settings, object_pose=np.eye(4)) as world:
+            backward = [r.label for r in world.run(grasps[np.arange(n)[::-1]])][::-1]
+        isolated = []
+        for i in range(n):
+            start = time.perf_counter()
+            with TrialWorld(urdf, settings, object_pose=np.eye(4)) as world:
+                counts["build_s"] += time.perf_counter() - start
+                counts["builds"] += 1
+                isolated.append(world.run(grasps[np.array([i])])[0].label)
+        counts["grasps"] += n
+        for name, a, b in (
+            ("forward_vs_reversed", forward, backward),
+            ("forward_vs_isolated", forward, isolated),
+            ("reversed_vs_isolated", backward, isolated),
+        ):
+            counts[name] += sum(x != y for x, y in zip(a, b, strict=True))
+    return counts
+
+
+def table(counts: dict[str, float]) -> str:
+    n = int(counts["grasps"])
+    lines = ["| compared | grasps | labels differ |", "|---|---|---|"]
+    for name in ("forward_vs_reversed", "forward_vs_isolated", "reversed_vs_isolated"):
+        k = int(counts[name])
+        lines.append(f"| {name.replace('_', ' ')} | {n} | {k} ({100 * k / n:.1f} %) |")
+    build = 1000 * counts["build_s"] / max(1, counts["builds"])
+    sim = 1000 * counts["sim_s"] / max(1, counts["sims"])
+    lines.append(
+        f"\nfresh world (load + settle): {build:.0f} ms; one grasp's simulation: {sim:.0f} ms"
+    )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", type=Path, default=Path("data/onpolicy_lvm7"))
+    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    parser.add_argument("--split", default="train")
+    parser.add_argument("--objects", type=int, default=10)
+    parser.add_argument("--per-object", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    print(table(run(args)))
+    print(f"\n{time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

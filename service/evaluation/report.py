@@ -266,7 +266,8 @@ def timing_table(data: Mapping[str, Any]) -> str:
     machines = data.get("machines") or [{}]
     machine = machines[0]
     note = (
-        f"Machine: {machine.get('processor', '?')}, {machine.get('cpu_count', '?')} CPUs, "
+        f"Machine: {machine.get('cpu_model') or machine.get('processor', '?')}, "
+        f"{machine.get('cpu_count', '?')} CPUs, "
         f"load average at the end {machine.get('load_average')}; one onnxruntime thread per "
         "worker process."
     )

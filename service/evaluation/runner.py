@@ -523,11 +523,25 @@ def object_file(out_dir: Path, obj: EvalObject) -> Path:
     return out_dir / OBJECTS_DIR / obj.set / f"{obj.id}.json"
 
 
+def cpu_model() -> str | None:
+    """The CPU's model name (Linux ``/proc/cpuinfo``; None elsewhere). Recorded because
+    simulated labels can differ between CPUs (about 2 %, docs/evaluation.md)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        return None
+    return None
+
+
 def machine() -> dict[str, Any]:
     """The machine the timings were taken on."""
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
         "load_average": [round(v, 2) for v in os.getloadavg()]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -373,3 +374,17 @@ def test_resolve_objects_splits_ycb_and_folders(object_folder, tmp_path):
     assert len(resolve_objects(str(root))) == 4  # a folder with a manifest: all its objects
     with pytest.raises(InvalidInput, match="manifest"):
         resolve_objects("novel", objects_root=tmp_path / "nothing")
+
+
+def test_the_machine_record_names_the_cpu():
+    # Labels can differ between CPUs (docs/evaluation.md), so every run records the model.
+    from service.evaluation.runner import machine
+
+    record = machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if not cpuinfo.is_file():
+        assert record["cpu_model"] is None
+        return
+    names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+             if line.startswith("model name")]  # fmt: skip
+    assert record["cpu_model"] == (names[0] if names else None)

@@ -93,15 +93,22 @@ def table(tallies: dict[str, Counter[str]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", type=Path, default=Path("data/dataset"))
+def dataset_parser(
+    description: str, *, dataset: str = "data/dataset", objects: int = 30
+) -> argparse.ArgumentParser:
+    """The arguments of a per-object experiment on a generated dataset's grasps."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--dataset", type=Path, default=Path(dataset))
     parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
     parser.add_argument("--split", default="train")
-    parser.add_argument("--objects", type=int, default=30)
+    parser.add_argument("--objects", type=int, default=objects)
     parser.add_argument("--per-object", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = dataset_parser(__doc__.splitlines()[0]).parse_args(argv)
     start = time.perf_counter()
     tallies = run(args)
     print(table(tallies))

@@ -21,7 +21,7 @@ runs compared were made on two machines (docs/evaluation.md).
 
 Run::
 
-    python benchmarks/sim_order.py --dataset data/onpolicy_lvm7 --objects 10 --per-object 8
+    python -m benchmarks.sim_order --dataset data/onpolicy_lvm7 --objects 10 --per-object 8
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.label_robustness import dataset_parser
 from service.data.datagen import LABELS, load_object_grasps
 from service.geometry.grasps import GraspBatch
 from service.sim.trial import TrialSettings, TrialWorld
@@ -107,14 +108,8 @@ def table(counts: dict[str, float]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", type=Path, default=Path("data/onpolicy_lvm7"))
-    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
-    parser.add_argument("--split", default="train")
-    parser.add_argument("--objects", type=int, default=10)
-    parser.add_argument("--per-object", type=int, default=8)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
+    description = __doc__.splitlines()[0]
+    args = dataset_parser(description, dataset="data/onpolicy_lvm7", objects=10).parse_args(argv)
     start = time.perf_counter()
     print(table(run(args)))
     print(f"\n{time.perf_counter() - start:.0f} s")

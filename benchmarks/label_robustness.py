@@ -59,12 +59,18 @@ def _tally(results: Sequence[TrialResult]) -> Counter[str]:
     )
 
 
-def run(args: argparse.Namespace) -> dict[str, Counter[str]]:
+def finished_objects(args: argparse.Namespace) -> tuple[TrialSettings, list[Path]]:
+    """The dataset's trial settings and the folders of its first ``args.objects`` finished
+    objects of ``args.split``."""
     info = json.loads((args.dataset / "dataset.json").read_text())
-    settings = TrialSettings(**info["settings"]["trial"])
     folders = sorted(
         f for f in (args.dataset / args.split).iterdir() if (f / "done.json").is_file()
-    )[: args.objects]
+    )
+    return TrialSettings(**info["settings"]["trial"]), folders[: args.objects]
+
+
+def run(args: argparse.Namespace) -> dict[str, Counter[str]]:
+    settings, folders = finished_objects(args)
     rng = np.random.default_rng(args.seed)
     tallies: dict[str, Counter[str]] = {}
     for folder in folders:

@@ -27,17 +27,16 @@ Run::
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.label_robustness import dataset_parser
+from benchmarks.label_robustness import dataset_parser, finished_objects
 from service.data.datagen import LABELS, load_object_grasps
 from service.geometry.grasps import GraspBatch
-from service.sim.trial import TrialSettings, TrialWorld
+from service.sim.trial import TrialWorld
 
 
 def _executed(
@@ -55,11 +54,7 @@ def _executed(
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
-    info = json.loads((args.dataset / "dataset.json").read_text())
-    settings = TrialSettings(**info["settings"]["trial"])
-    folders = sorted(
-        f for f in (args.dataset / args.split).iterdir() if (f / "done.json").is_file()
-    )[: args.objects]
+    settings, folders = finished_objects(args)
     rng = np.random.default_rng(args.seed)
     counts = {"grasps": 0, "forward_vs_reversed": 0, "forward_vs_isolated": 0}
     counts |= {"reversed_vs_isolated": 0, "build_s": 0.0, "builds": 0, "sim_s": 0.0, "sims": 0}

@@ -42,14 +42,21 @@ SHIFTS_M = (0.0025, 0.005, 0.01, 0.02)
 ANGLES_RAD = (0.05, 0.1, 0.2)
 
 
-def _positives(
-    dataset: Path, object_id: str, per_object: int, rng: np.random.Generator
+def pick_grasps(
+    dataset: Path,
+    object_id: str,
+    per_object: int,
+    rng: np.random.Generator,
+    labels: Sequence[str] = ("success",),
 ) -> GraspBatch | None:
+    """Up to ``per_object`` of the object's stored grasps with one of ``labels``, drawn
+    without replacement and kept in stored order (None: the object has none)."""
     stored = load_object_grasps(dataset, object_id)
-    success = np.flatnonzero(np.asarray(stored.label) == LABELS.index("success"))
-    if not len(success):
+    wanted = np.isin(np.asarray(stored.label), [LABELS.index(name) for name in labels])
+    rows = np.flatnonzero(wanted)
+    if not len(rows):
         return None
-    pick = np.sort(rng.choice(success, size=min(per_object, len(success)), replace=False))
+    pick = np.sort(rng.choice(rows, size=min(per_object, len(rows)), replace=False))
     return stored.grasps[pick]
 
 
@@ -74,7 +81,7 @@ def run(args: argparse.Namespace) -> dict[str, Counter[str]]:
     rng = np.random.default_rng(args.seed)
     tallies: dict[str, Counter[str]] = {}
     for folder in folders:
-        grasps = _positives(args.dataset, folder.name, args.per_object, rng)
+        grasps = pick_grasps(args.dataset, folder.name, args.per_object, rng)
         if grasps is None:
             continue
         urdf = args.objects_root / args.split / folder.name / "model.urdf"

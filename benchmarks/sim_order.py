@@ -1,14 +1,14 @@
 """Experiment: does a grasp's simulated outcome depend on the grasps executed before it?
 
 Why: two rankings of the very same samples execute them in different orders, and about 2 %
-of the grasps simulated in both runs got the other label (docs/evaluation.md, "The
-simulator's label of a grasp depends on what ran before it"). ``TrialWorld.run`` executes a
+of the grasps simulated in both runs got the other label (docs/evaluation.md, "The same
+grasp, simulated in two runs, can get another label"). ``TrialWorld.run`` executes a
 trial's grasps one after another in one PyBullet world, restoring a state saved after the
 object settled between them. This script separates the order from everything else: for the
 first ``--objects`` finished objects of a dataset, up to ``--per-object`` of its executed
 grasps are run three ways in the dataset's own trial settings and spawn pose:
 
-* **forward**: all in one world, in stored order (what datagen did);
+* **forward**: all in one world, in stored order;
 * **reversed**: all in one fresh world, in reverse order;
 * **isolated**: each alone in its own fresh world (no predecessor at all).
 
@@ -29,28 +29,11 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
-from benchmarks.label_robustness import dataset_parser, finished_objects
-from service.data.datagen import LABELS, load_object_grasps
-from service.geometry.grasps import GraspBatch
+from benchmarks.label_robustness import dataset_parser, finished_objects, pick_grasps
 from service.sim.trial import TrialWorld
-
-
-def _executed(
-    dataset: Path, object_id: str, per_object: int, rng: np.random.Generator
-) -> GraspBatch | None:
-    stored = load_object_grasps(dataset, object_id)
-    label = np.asarray(stored.label)
-    executed = np.flatnonzero(
-        (label == LABELS.index("success")) | (label == LABELS.index("failure"))
-    )
-    if not len(executed):
-        return None
-    pick = np.sort(rng.choice(executed, size=min(per_object, len(executed)), replace=False))
-    return stored.grasps[pick]
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
@@ -59,7 +42,9 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     counts = {"grasps": 0, "forward_vs_reversed": 0, "forward_vs_isolated": 0}
     counts |= {"reversed_vs_isolated": 0, "build_s": 0.0, "builds": 0, "sim_s": 0.0, "sims": 0}
     for folder in folders:
-        grasps = _executed(args.dataset, folder.name, args.per_object, rng)
+        grasps = pick_grasps(
+            args.dataset, folder.name, args.per_object, rng, ("success", "failure")
+        )
         if grasps is None:
             continue
         urdf = args.objects_root / args.split / folder.name / "model.urdf"

@@ -50,7 +50,6 @@ def test_committed_json_is_up_to_date() -> None:
     assert tool.same_geometry(committed, json.loads(tool.render(tool.build_geometry()))), (
         "hand_geometry.json is stale: run clients/python/tools/export_hand_geometry.py"
     )
-
     assert tool.main(["--check"]) == 0
 
 

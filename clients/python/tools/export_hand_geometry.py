@@ -113,8 +113,9 @@ def same_geometry(a: object, b: object, tolerance: float = TOLERANCE) -> bool:
             same_geometry(x, y, tolerance) for x, y in zip(a, b, strict=True)
         )
     if isinstance(a, float) or isinstance(b, float):
-        numbers = isinstance(a, int | float) and isinstance(b, int | float)
-        return numbers and abs(float(a) - float(b)) <= tolerance  # type: ignore[arg-type]
+        if not (isinstance(a, int | float) and isinstance(b, int | float)):
+            return False
+        return abs(a - b) <= tolerance
     return a == b
 
 

@@ -8,10 +8,13 @@ or the runtimes. Poses are in metres; every pose batch carries its ``frame_id``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from service.geometry.grasps import GraspBatch
 from service.typed import BoolArray, Float32Array, Float64Array
+
+if TYPE_CHECKING:
+    from service.pipeline.closing import ClosingCheck
 
 
 @dataclass(frozen=True)
@@ -146,8 +149,12 @@ class GenerateResult:
         scores: Their scores.
         collision: Their collision flags, or None when no scene was given.
         object: The object's uncertainty.
+        closing: Their closing check (:class:`service.pipeline.closing.ClosingCheck`), or
+            None when the model has no ``ranking.closing`` or the scene leaves out the cloud.
+            With it the grasps that pass come first, so ``scores.score`` falls within each
+            group, not across them.
         timings_ms: Per-stage wall time [ms], e.g. bps, prior_flow, grasp_flow, decode,
-            evaluate, rank, collision.
+            evaluate, rank, collision, closing.
     """
 
     model: str
@@ -157,6 +164,7 @@ class GenerateResult:
     scores: GraspScores
     collision: CollisionFlags | None
     object: ObjectUncertainty
+    closing: ClosingCheck | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 

@@ -171,3 +171,25 @@ def sphere_cloud(
     directions = rng.standard_normal((num_points, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     return (radius * directions + np.asarray(centre)).astype(np.float32)
+
+
+def mustard_view(ycb_dir: Path) -> dict[str, Any]:
+    """A rendered partial view of the YCB mustard bottle on a table, in the camera frame:
+    ``points`` (N, 3) float32 [m], ``T_world_camera`` (4, 4) and ``table`` (a point on the
+    table and its upward normal, both in the camera frame)."""
+    from service.geometry.camera import camera_poses_around
+    from service.geometry.render import load_object_mesh, place_on_table, render_partial_view
+
+    mesh = load_object_mesh(ycb_dir / "YcbMustardBottle" / "model.urdf")
+    placed, T_world_object = place_on_table(mesh, yaw=0.4, xy=(0.05, 0.0))
+    T_world_camera = camera_poses_around(placed.bounds.mean(axis=0), 1, seed=3)[0]
+    rendered = render_partial_view(mesh, T_world_camera, T_world_object=T_world_object, seed=3)
+    assert len(rendered.points_camera) > 500
+    T_camera_world = np.linalg.inv(T_world_camera)
+    table_normal_camera = T_camera_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    table_point_camera = T_camera_world[:3, 3]  # the world origin lies on the table
+    return {
+        "points": rendered.points_camera.astype(np.float32),
+        "T_world_camera": T_world_camera,
+        "table": (table_point_camera, table_normal_camera),
+    }

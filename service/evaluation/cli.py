@@ -135,6 +135,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     temperature.add_argument("--note", default=None, help="why (recorded in sampling.tuned)")
     temperature.set_defaults(_action=_temperature)
 
+    closing = sub.add_parser(
+        "closing",
+        help="derive a model version with a closing check in its served order (same files)",
+        description="derive a model version whose served order puts the collision-free grasps "
+        "that pass the closing check first (service.pipeline.closing): the files are copied "
+        "byte for byte, the manifest gets ranking.closing and a derived_from entry",
+    )
+    closing.add_argument("--model", required=True, help="NAME@VERSION (or NAME: latest)")
+    closing.add_argument("--model-store", type=Path, default=Path("model_store"))
+    closing.add_argument("--to", required=True, help="the new numeric version")
+    closing.add_argument(
+        "--to-store", type=Path, default=None, help="store of the new version (default: the same)"
+    )
+    closing.add_argument(
+        "--min-fingers", type=int, default=4, help="fingers that must touch the cloud (4)"
+    )
+    closing.add_argument(
+        "--reach-margin",
+        type=float,
+        default=0.01,
+        help="[m] how far the grasp centre may lie above the highest observed point (0.01)",
+    )
+    closing.add_argument("--no-reach", action="store_true", help="no reach test")
+    closing.add_argument("--note", default=None, help="why (recorded in ranking.closing.tuned)")
+    closing.set_defaults(_action=_closing)
+
 
 def _run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
@@ -268,6 +294,28 @@ def _temperature(args: argparse.Namespace) -> int:
     sys.stdout.write(
         f"{path}: prior temperature {args.prior_temperature:g}, grasp temperature "
         f"{args.grasp_temperature:g} (files of {source})\n"
+    )
+    return 0
+
+
+def _closing(args: argparse.Namespace) -> int:
+    from service.evaluation.manifest_edit import derive_version
+    from service.evaluation.methods import method_directory
+
+    source = method_directory(args.model, args.model_store)
+    target = (args.to_store or args.model_store) / source.parent.name / args.to
+    margin = None if args.no_reach else args.reach_margin
+
+    def edit(data: dict[str, Any]) -> None:
+        block: dict[str, Any] = {"min_fingers": args.min_fingers, "reach_margin_m": margin}
+        if args.note:
+            block["tuned"] = {"note": args.note}
+        data["ranking"]["closing"] = block
+
+    path = derive_version(source, target, edit, changed="ranking.closing")
+    reach = "no reach test" if margin is None else f"reach margin {margin:g} m"
+    sys.stdout.write(
+        f"{path}: closing check, at least {args.min_fingers} fingers, {reach} (files of {source})\n"
     )
     return 0
 

@@ -23,7 +23,7 @@ collision flags of the serving pipeline's check (the table plane and the cloud):
   i.e. the paper's unranked heuristic baseline.
 
 ``ranked_ms`` is the wall time to produce the K ranked grasps (everything but the collision
-check); ``collision_ms`` is the check.
+check, the closing check included); ``collision_ms`` is the check.
 """
 
 from __future__ import annotations
@@ -76,6 +76,8 @@ class Candidates:
         epsilon: The ranking weight used (None without an evaluator fusion).
         ranked_ms: Wall time [ms] to produce the K ranked grasps.
         collision_ms: Wall time [ms] of the collision check.
+        closing_ms: Wall time [ms] of the closing check (part of ``ranked_ms``: it orders
+            the grasps; 0 for a model without one).
     """
 
     grasps: GraspBatch
@@ -89,6 +91,7 @@ class Candidates:
     epsilon: float | None
     ranked_ms: float
     collision_ms: float
+    closing_ms: float = 0.0
 
     def __len__(self) -> int:
         return len(self.grasps)
@@ -207,6 +210,7 @@ class PipelineMethod:
             epsilon=float(result.epsilon) if self.pipeline.has_evaluator else None,
             ranked_ms=wall_ms - collision_ms,
             collision_ms=collision_ms,
+            closing_ms=float(result.timings_ms.get("closing", 0.0)),
         )
 
     def _prior_log_probs(

@@ -291,6 +291,7 @@ def _method_record(
         "timing": {
             "ranked_ms": round(candidates.ranked_ms, 3),
             "collision_ms": round(candidates.collision_ms, 3),
+            "closing_ms": round(candidates.closing_ms, 3),
             "sim_s": round(sim_s, 4),
             "simulated": len(cache),
         },

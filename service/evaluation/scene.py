@@ -48,6 +48,7 @@ from service.data.datagen import ObjectSeeds, ViewData, ViewSettings, render_vie
 from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.geometry.rotations import invert_transform
+from service.pipeline.closing import GRASP_CENTRE_PALM
 from service.sim.trial import TrialSettings, TrialWorld
 from service.typed import Float32Array, Float64Array
 from service.types import SceneSpec
@@ -56,7 +57,7 @@ MAX_VIEW_ATTEMPTS = 5
 SURFACE_SAMPLES = 2000
 SEEN_RADIUS_M = 0.005
 REGION_RADIUS_M = 0.04
-GRASP_CENTRE = np.array([0.065, -0.005, -0.02])
+GRASP_CENTRE = GRASP_CENTRE_PALM
 """[m] in ``palm_link``: the heuristic's grasp point (``GRASP_OFFSET_M``) 2 cm below the palm
 plane, where the grasped surface lies (docs/frames.md, "Palm frame")."""
 

@@ -20,6 +20,10 @@ Stages (engineering guide 1; each a small function in its own module, timed here
    request's plane, boxes and (optionally) its own cloud (:mod:`.collision`); with
    ``collision_free_only`` every ranked sample is checked and the best ``top_k`` free ones
    are kept (the scores stay those over all samples: only the selection changes);
+   **closing** (when the manifest has ``ranking.closing`` and the scene uses the cloud):
+   the collision-free grasps whose fingers close onto the cloud with enough fingers, and
+   that reach down far enough, move ahead of the others (:mod:`.closing`), the score order
+   kept within each group;
 9. **transform**: centroid frame -> request frame -> optional target frame.
 
 The cVAE baseline (FFHNet, ``kind == "cvae"``) runs the same stages with its decoder in place
@@ -57,6 +61,7 @@ from service.geometry.grasps import GraspBatch
 from service.geometry.rotations import check_transform
 from service.hand.joints import JOINT_NAMES_15, LOWER_15, UPPER_15, check_joint_limits
 from service.pipeline import decoding, ranking, sampling, uncertainty
+from service.pipeline.closing import ClosingCheck, ClosingRule, check_closing, preferred_order
 from service.pipeline.collision import (
     DEFAULT_CLOUD_RADIUS,
     CollisionScene,
@@ -380,6 +385,12 @@ class GraspPipeline:
         # Generate-time noise temperatures (the cVAE's latent takes prior_temperature).
         self.sampling = manifest.sampling
         self.default_epsilon = self._usable_epsilon(float(manifest.ranking.epsilon))
+        closing = manifest.ranking.closing
+        self.closing_rule: ClosingRule | None = (
+            None
+            if closing is None
+            else ClosingRule(closing.min_fingers, reach_margin_m=closing.reach_margin_m)
+        )
         block = manifest.uncertainty
         self.object_calibration: uncertainty.Calibration | None = None
         self.view_calibration: uncertainty.Calibration | None = None
@@ -555,10 +566,16 @@ class GraspPipeline:
             obj = self._object(samples.object_log_prob)
             order = ranked.order
             best = grasps[order].transformed(cloud.T_request_centroid, frame_id=valid.request_frame)
-        collision = None
+        collision = closing = None
         if valid.scene is not None:
             with timer.stage("collision"):
-                order, best, collision = self._collide(valid, valid.scene, order, best)
+                scene = collision_scene(
+                    valid.scene, valid.points, cloud_radius=self.settings.cloud_radius
+                )
+                order, best, collision = self._collide(valid, scene, order, best)
+            if self.closing_rule is not None and scene.cloud is not None:
+                with timer.stage("closing"):
+                    order, best, collision, closing = self._closing(scene, order, best, collision)
         with timer.stage("transform"):
             target = np.eye(4) if valid.target is None else valid.target
             out = best.transformed(target, frame_id=valid.response_frame)
@@ -576,16 +593,16 @@ class GraspPipeline:
             scores=scores,
             collision=collision,
             object=obj,
+            closing=closing,
             timings_ms=timer.ms,
         )
 
     def _collide(
-        self, valid: _Generate, spec: SceneSpec, order: IntArray, best: GraspBatch
+        self, valid: _Generate, scene: CollisionScene, order: IntArray, best: GraspBatch
     ) -> tuple[IntArray, GraspBatch, CollisionFlags]:
         """Collision flags of the ranked request-frame grasps ``best`` (sample indices
         ``order``); with ``collision_free_only`` the first ``top_k`` free grasps only, with
         their indices and flags."""
-        scene = collision_scene(spec, valid.points, cloud_radius=self.settings.cloud_radius)
         if not valid.collision_free_only:
             return order, best, check_collisions(best, scene)
         # Only free grasps come back, so no contact is ever reported: the boolean check
@@ -593,6 +610,27 @@ class GraspPipeline:
         collision = check_collisions(best, scene, report_links=False)
         keep = first_free(collision, valid.top_k)
         return order[keep], best[keep], take_flags(collision, keep)
+
+    def _closing(
+        self, scene: CollisionScene, order: IntArray, best: GraspBatch, flags: CollisionFlags
+    ) -> tuple[IntArray, GraspBatch, CollisionFlags, ClosingCheck]:
+        """The closing check of the checked grasps, and everything reordered so that those
+        that pass come first (score order within each group)."""
+        assert self.closing_rule is not None
+        check = check_closing(
+            best.as_matrices(),
+            best.joints_in_order(JOINT_NAMES_15),
+            flags.in_collision,
+            scene,
+            self.closing_rule,
+        )
+        preferred = preferred_order(check)
+        return (
+            order[preferred],
+            best[preferred],
+            take_flags(flags, preferred),
+            check.take(preferred),
+        )
 
     # ------------------------------------------------------------------ evaluate
 

@@ -165,11 +165,24 @@ class HandEntry(_Block):
     joint_names: tuple[str, ...] | None = None
 
 
+class ClosingEntry(_Block):
+    """The closing check of the served order (:mod:`service.pipeline.closing`): among the
+    collision-free grasps, those whose closing fingers touch the observed cloud with at
+    least ``min_fingers`` fingers, and whose grasp centre is at most ``reach_margin_m``
+    above the highest observed point (null: no reach test), come first."""
+
+    min_fingers: int = Field(ge=0, le=5)
+    reach_margin_m: float | None = Field(default=0.01, ge=-0.1, le=0.1)
+
+
 class RankingEntry(_Block):
-    """score = epsilon * evaluator + (1 - epsilon) * minmax(log p(g | z))."""
+    """score = epsilon * evaluator + (1 - epsilon) * minmax(log p(g | z)); with ``closing``
+    the grasps that pass the closing check are served ahead of the others (absent from
+    older manifests: the score order alone)."""
 
     epsilon: float = Field(ge=0.0, le=1.0)
     placeholder: bool = False
+    closing: ClosingEntry | None = None
 
 
 class SamplingEntry(_Block):

@@ -31,7 +31,7 @@ from service.types import (
     ObstacleBoxSpec,
     SceneSpec,
 )
-from tests.fixtures import sphere_cloud
+from tests.fixtures import mustard_view, sphere_cloud
 
 STAGES = {"bps", "encoder", "prior_flow", "grasp_flow", "decode", "evaluate", "rank", "transform"}
 
@@ -39,22 +39,7 @@ STAGES = {"bps", "encoder", "prior_flow", "grasp_flow", "decode", "evaluate", "r
 @pytest.fixture(scope="module")
 def view(ycb_dir):
     """A rendered partial view of the YCB mustard bottle on a table, in the camera frame."""
-    from service.geometry.camera import camera_poses_around
-    from service.geometry.render import load_object_mesh, place_on_table, render_partial_view
-
-    mesh = load_object_mesh(ycb_dir / "YcbMustardBottle" / "model.urdf")
-    placed, T_world_object = place_on_table(mesh, yaw=0.4, xy=(0.05, 0.0))
-    T_world_camera = camera_poses_around(placed.bounds.mean(axis=0), 1, seed=3)[0]
-    rendered = render_partial_view(mesh, T_world_camera, T_world_object=T_world_object, seed=3)
-    assert len(rendered.points_camera) > 500
-    T_camera_world = np.linalg.inv(T_world_camera)
-    table_normal_camera = T_camera_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
-    table_point_camera = T_camera_world[:3, 3]  # the world origin lies on the table
-    return {
-        "points": rendered.points_camera.astype(np.float32),
-        "T_world_camera": T_world_camera,
-        "table": (table_point_camera, table_normal_camera),
-    }
+    return mustard_view(ycb_dir)
 
 
 def request(view, **changes):
@@ -509,3 +494,64 @@ def test_concurrent_requests_match_sequential_ones(lvm_pipeline, view):
         )
     for a, b in zip(sequential, parallel, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.fixture(scope="module")
+def closing_pipelines(tiny_store, tmp_path_factory):
+    """The tiny lvm as version 1 and as version 2 = its files with a closing check (at least
+    one finger, no reach test), derived the way ``eval-sim closing`` derives them."""
+    from service.evaluation.manifest_edit import derive_version
+    from service.runtime.model_store import ModelStore
+    from tests.fixtures import LVM_NAME, copy_store
+
+    store = copy_store(tiny_store, tmp_path_factory.mktemp("closing") / "store")
+
+    def edit(data):
+        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
+
+    derive_version(store / LVM_NAME / "1", store / LVM_NAME / "2", edit, changed="ranking.closing")
+    registry = ModelStore(store, version_policy="all", max_samples=300)
+    registry.load()
+    return registry.get(LVM_NAME, "1")[1], registry.get(LVM_NAME, "2")[1]
+
+
+def test_the_closing_check_reorders_the_checked_grasps_and_reports_them(closing_pipelines, view):
+    from service.pipeline.closing import check_closing
+    from service.pipeline.pipeline import collision_scene
+
+    plain, closing = closing_pipelines
+    point, normal = view["table"]
+    scene = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=True)
+    ask = request(view, scene=scene, num_samples=200, top_k=200)
+    before, after = plain.generate(ask), closing.generate(ask)
+    assert before.closing is None and "closing" not in before.timings_ms
+    check = after.closing
+    assert check is not None and "closing" in after.timings_ms
+    assert after.collision is not None and before.collision is not None
+    # the same grasps, reordered: passing ones first, the score order kept within each group
+    permutation = [
+        int(np.flatnonzero(np.all(before.grasps.translations == t, axis=1))[0])
+        for t in after.grasps.translations
+    ]
+    assert sorted(permutation) == list(range(len(before.grasps)))
+    assert np.array_equal(after.collision.in_collision, before.collision.in_collision[permutation])
+    passes = check.passes
+    assert 0 < passes.sum() < len(passes), "the tiny model should give both kinds"
+    assert not np.any(np.diff(passes.astype(int)) > 0)
+    for group in (passes, ~passes):
+        assert np.all(np.diff(after.scores.score[group]) <= 0)
+    assert np.array_equal(check.checked, ~after.collision.in_collision)
+    # what it reports is the check of the grasps it returns, in the request frame
+    again = check_closing(
+        after.grasps.as_matrices(),
+        after.grasps.joints,
+        after.collision.in_collision,
+        collision_scene(scene, view["points"].astype(np.float64)),
+        closing.closing_rule,
+    )
+    assert np.array_equal(again.touching, check.touching)
+    # no cloud in the scene: nothing to check, the score order
+    no_cloud = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=False)
+    plain_order = closing.generate(request(view, scene=no_cloud, num_samples=200, top_k=200))
+    assert plain_order.closing is None
+    assert np.all(np.diff(plain_order.scores.score) <= 0)

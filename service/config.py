@@ -39,6 +39,9 @@ class ServiceSettings(BaseSettings):
     """Root of ``<model>/<version>/`` folders (serving conventions section 7)."""
     default_model: str | None = None
     """Model used when a request names none; None = the store's default."""
+    model_versions: Literal["latest", "all"] = "latest"
+    """Which versions of each model are served: the highest only, or every valid one (a
+    request then picks one by ``model.version``; the default is still the highest)."""
 
     # --- limits (serving conventions section 3) ----------------------------------------
     max_request_bytes: int = Field(default=64 * MIB, ge=1024)

@@ -86,6 +86,7 @@ def build_registry(settings: ServiceSettings) -> ModelRegistryProtocol:
         intra_op_threads=settings.intra_op_threads,
         inter_op_threads=settings.inter_op_threads,
         default_model=settings.default_model,
+        version_policy=settings.model_versions,
         max_samples=settings.max_samples,
         max_points=settings.max_points,
     )

@@ -231,11 +231,26 @@ class Collision(BaseModel):
     contacts: list[Contact]
 
 
+class ClosingOut(BaseModel):
+    """The closing check of one grasp: its fingers swept closed against the request's cloud
+    (service.pipeline.closing). Grasps with ``preferred`` come first in the response."""
+
+    checked: bool = Field(description="False for a grasp in collision (not checked).")
+    fingers: list[str] = Field(description="Fingers whose closing touches the cloud.")
+    grasp_centre_above_top_m: float | None = Field(
+        description="[m] the grasp centre's height above the highest observed point, along "
+        "the support plane's normal (negative = below); null without a plane or unchecked."
+    )
+    preferred: bool = Field(description="Passed the model's rule (ranking.closing).")
+
+
 class GraspOut(BaseModel):
     """One grasp, in rank order."""
 
     id: str = Field(description="Unique within the response.")
-    rank: int = Field(description="1 = best (by scores.score).")
+    rank: int = Field(
+        description="1 = best: by scores.score, closing-check-preferred grasps first."
+    )
     palm_pose: PalmPose
     joint_names: list[str]
     joint_positions: list[float] = Field(description="[rad], 15, in joint_names order.")
@@ -244,6 +259,11 @@ class GraspOut(BaseModel):
     )
     scores: Scores
     collision: Collision | None = Field(default=None, description="null without a scene.")
+    closing: ClosingOut | None = Field(
+        default=None,
+        description="null when the model has no closing check or the scene leaves out the "
+        "cloud; with it, preferred grasps rank first (score order within each group).",
+    )
 
 
 class GenerateGraspsResponse(BaseModel):

@@ -178,6 +178,19 @@ def _collision(message: pb.Grasp | pb.EvaluatedGrasp) -> dict[str, Any] | None:
     }
 
 
+def _closing(message: pb.Grasp) -> dict[str, Any] | None:
+    if not message.HasField("closing"):
+        return None
+    c = message.closing
+    above = c.grasp_centre_above_top_m
+    return {
+        "checked": c.checked,
+        "fingers": list(c.fingers),
+        "grasp_centre_above_top_m": above if math.isfinite(above) else None,
+        "preferred": c.preferred,
+    }
+
+
 def _object_out(message: pb.ObjectUncertainty) -> dict[str, Any]:
     percentile = message.ood_percentile
     return {
@@ -212,6 +225,7 @@ def generate_dict(reply: pb.GenerateResponse) -> dict[str, Any]:
                     "score": g.scores.score,
                 },
                 "collision": _collision(g),
+                "closing": _closing(g),
             }
         )
     return {

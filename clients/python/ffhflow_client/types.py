@@ -166,8 +166,25 @@ class Collision:
 
 
 @dataclass(frozen=True)
+class ClosingCheck:
+    """The server's closing check of one grasp: its fingers swept closed against the cloud
+    you sent. Preferred grasps are returned ahead of the others."""
+
+    checked: bool
+    """False for a grasp in collision (not checked)."""
+    fingers: tuple[str, ...]
+    """The fingers whose closing touches the cloud."""
+    grasp_centre_above_top_m: float | None
+    """[m] the grasp centre's height above the highest observed point, along the support
+    plane's normal (negative = below); None without a plane or when not checked."""
+    preferred: bool
+    """Passed the model's rule, so ranked ahead of the grasps that did not."""
+
+
+@dataclass(frozen=True)
 class Grasp:
-    """One returned grasp, in rank order (``rank`` 1 = best by ``scores.score``)."""
+    """One returned grasp, in rank order (``rank`` 1 = best: by ``scores.score``, grasps the
+    closing check prefers first)."""
 
     id: str
     rank: int
@@ -180,6 +197,8 @@ class Grasp:
     """None when the request had no ``scene``."""
     joint_positions_20: tuple[float, ...] | None = None
     """[rad], 20 values in ``Hand.joint_names_20`` order, with ``expand_joints``."""
+    closing: ClosingCheck | None = None
+    """None when the model has no closing check or the scene leaves out the cloud."""
 
     @property
     def frame_id(self) -> str:
@@ -496,6 +515,17 @@ def _collision(data: Mapping[str, Any] | None) -> Collision | None:
     )
 
 
+def _closing(data: Mapping[str, Any] | None) -> ClosingCheck | None:
+    if data is None:
+        return None
+    return ClosingCheck(
+        checked=bool(data["checked"]),
+        fingers=tuple(data.get("fingers", ())),
+        grasp_centre_above_top_m=_opt_float(data.get("grasp_centre_above_top_m")),
+        preferred=bool(data["preferred"]),
+    )
+
+
 def _object(data: Mapping[str, Any]) -> ObjectUncertainty:
     return ObjectUncertainty(
         prior_log_likelihood=_opt_float(data.get("prior_log_likelihood")),
@@ -523,6 +553,7 @@ def _grasp(data: Mapping[str, Any], default_names: tuple[str, ...]) -> Grasp:
         ),
         collision=_collision(data.get("collision")),
         joint_positions_20=_opt_floats(data.get("joint_positions_20")),
+        closing=_closing(data.get("closing")),
     )
 
 

@@ -26,6 +26,7 @@ from google.protobuf import json_format
 from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.hand.joints import JOINT_NAMES_15, JOINT_NAMES_20
+from service.pipeline.closing import ClosingCheck
 from service.protocol.dataplane import (
     INPUT_FRAME,
     SCORE_DEFINITIONS,
@@ -230,6 +231,15 @@ def _collision(flags: CollisionFlags, index: int) -> pb.Collision:
     )
 
 
+def _closing(check: ClosingCheck, index: int) -> pb.ClosingCheck:
+    return pb.ClosingCheck(
+        checked=bool(check.checked[index]),
+        fingers=list(check.finger_names(index)),
+        grasp_centre_above_top_m=float(check.above_top_m[index]),
+        preferred=bool(check.passes[index]),
+    )
+
+
 def generate_to_proto(
     outcome: GenerateOutcome, *, expand_joints: bool, include_matrix: bool
 ) -> pb.GenerateResponse:
@@ -263,6 +273,8 @@ def generate_to_proto(
         )
         if result.collision is not None:
             grasp.collision.CopyFrom(_collision(result.collision, i))
+        if result.closing is not None:
+            grasp.closing.CopyFrom(_closing(result.closing, i))
         grasps.append(grasp)
     return pb.GenerateResponse(
         request_id=outcome.request_id,

@@ -19,6 +19,7 @@ from service.errors import InvalidInput, InvalidPointCloud
 from service.geometry.grasps import GraspBatch
 from service.geometry.rotations import check_transform
 from service.hand.joints import JOINT_NAMES_15, JOINT_NAMES_20
+from service.pipeline.closing import ClosingCheck
 from service.protocol.dataplane import (
     DataPlane,
     GenerateOutcome,
@@ -294,6 +295,17 @@ def _collision(flags: CollisionFlags | None, index: int, links: tuple[str, ...])
     }
 
 
+def _closing(check: ClosingCheck | None, index: int) -> Any:
+    if check is None:
+        return None
+    return {
+        "checked": bool(check.checked[index]),
+        "fingers": list(check.finger_names(index)),
+        "grasp_centre_above_top_m": _finite_or_none(check.above_top_m[index]),
+        "preferred": bool(check.passes[index]),
+    }
+
+
 def encode_generate(
     outcome: GenerateOutcome, *, expand_joints: bool, include_matrix: bool
 ) -> GenerateGraspsResponse:
@@ -331,6 +343,7 @@ def encode_generate(
                     "score": float(scores.score[i]),
                 },
                 "collision": _collision(collision, i, view.links[i] if view.links else ()),
+                "closing": _closing(result.closing, i),
             }
         )
     return GenerateGraspsResponse.model_validate(

@@ -163,7 +163,7 @@ class Collision(_message.Message):
     def __init__(self, in_collision: _Optional[bool] = ..., links: _Optional[_Iterable[str]] = ..., contacts: _Optional[_Iterable[_Union[Contact, _Mapping]]] = ...) -> None: ...
 
 class Grasp(_message.Message):
-    __slots__ = ("id", "rank", "palm_pose", "joint_positions", "joint_positions_20", "scores", "collision")
+    __slots__ = ("id", "rank", "palm_pose", "joint_positions", "joint_positions_20", "scores", "collision", "closing")
     ID_FIELD_NUMBER: _ClassVar[int]
     RANK_FIELD_NUMBER: _ClassVar[int]
     PALM_POSE_FIELD_NUMBER: _ClassVar[int]
@@ -171,6 +171,7 @@ class Grasp(_message.Message):
     JOINT_POSITIONS_20_FIELD_NUMBER: _ClassVar[int]
     SCORES_FIELD_NUMBER: _ClassVar[int]
     COLLISION_FIELD_NUMBER: _ClassVar[int]
+    CLOSING_FIELD_NUMBER: _ClassVar[int]
     id: str
     rank: int
     palm_pose: PalmPose
@@ -178,7 +179,20 @@ class Grasp(_message.Message):
     joint_positions_20: _containers.RepeatedScalarFieldContainer[float]
     scores: Scores
     collision: Collision
-    def __init__(self, id: _Optional[str] = ..., rank: _Optional[int] = ..., palm_pose: _Optional[_Union[PalmPose, _Mapping]] = ..., joint_positions: _Optional[_Iterable[float]] = ..., joint_positions_20: _Optional[_Iterable[float]] = ..., scores: _Optional[_Union[Scores, _Mapping]] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ...) -> None: ...
+    closing: ClosingCheck
+    def __init__(self, id: _Optional[str] = ..., rank: _Optional[int] = ..., palm_pose: _Optional[_Union[PalmPose, _Mapping]] = ..., joint_positions: _Optional[_Iterable[float]] = ..., joint_positions_20: _Optional[_Iterable[float]] = ..., scores: _Optional[_Union[Scores, _Mapping]] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ..., closing: _Optional[_Union[ClosingCheck, _Mapping]] = ...) -> None: ...
+
+class ClosingCheck(_message.Message):
+    __slots__ = ("checked", "fingers", "grasp_centre_above_top_m", "preferred")
+    CHECKED_FIELD_NUMBER: _ClassVar[int]
+    FINGERS_FIELD_NUMBER: _ClassVar[int]
+    GRASP_CENTRE_ABOVE_TOP_M_FIELD_NUMBER: _ClassVar[int]
+    PREFERRED_FIELD_NUMBER: _ClassVar[int]
+    checked: bool
+    fingers: _containers.RepeatedScalarFieldContainer[str]
+    grasp_centre_above_top_m: float
+    preferred: bool
+    def __init__(self, checked: _Optional[bool] = ..., fingers: _Optional[_Iterable[str]] = ..., grasp_centre_above_top_m: _Optional[float] = ..., preferred: _Optional[bool] = ...) -> None: ...
 
 class Hand(_message.Message):
     __slots__ = ("name", "grasp_frame", "joint_names", "joint_names_20")

@@ -22,11 +22,26 @@ from pathlib import Path
 import numpy as np
 
 from service.evaluation.runner import EvalSettings
-from service.evaluation.scene import build_scene, trial_seeds
+from service.evaluation.scene import TrialScene, build_scene, trial_seeds
 from service.runtime.model_store import ModelStore
 from service.types import GenerateRequest
 
 YCB = Path(__file__).resolve().parents[1] / "tests" / "testdata" / "ycb"
+
+
+def ycb_scenes(per_object: int) -> list[TrialScene]:
+    """``per_object`` benchmark scenes (``eval-sim``'s, seed 0) of every YCB test object."""
+    settings = EvalSettings()
+    return [
+        build_scene(
+            YCB / name / "model.urdf",
+            trial_seeds(0, name, index),
+            trial_settings=settings.trial,
+            view_settings=settings.views,
+        )
+        for name in sorted(p.name for p in YCB.iterdir() if p.is_dir())
+        for index in range(per_object)
+    ]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -39,17 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     store = ModelStore(args.model_store)
     store.load()
     info, pipeline = store.get(None, None)
-    settings = EvalSettings()
-    scenes = [
-        build_scene(
-            YCB / name / "model.urdf",
-            trial_seeds(0, name, index),
-            trial_settings=settings.trial,
-            view_settings=settings.views,
-        )
-        for name in sorted(p.name for p in YCB.iterdir() if p.is_dir())
-        for index in range(args.scenes)
-    ]
+    scenes = ycb_scenes(args.scenes)
     rows: dict[bool, dict[str, list[float]]] = {
         mode: {"collision": [], "total": [], "free": [], "returned": []} for mode in (False, True)
     }

@@ -464,3 +464,34 @@ def test_the_documented_onpolicy_only_evaluator_numbers():
         assert q["similar"].paired and q["similar"].candidates == (6289, 6289)
         assert tuple(round(a, 3) for a in q["similar"].auroc) == aurocs, version
         assert (q["all"].relabelled, q["all"].simulated_twice) == relabelled, version
+
+
+def test_the_documented_closing_check_numbers():
+    """docs/evaluation.md "The closing check": lvm/8 (lvm/7 + the check) against lvm/7 on the
+    same 640 scenes, and the cVAE with the same check (candidate 3) against the plain cVAE."""
+    from service.evaluation.runner import load_results
+
+    v3, oracle, v8, cvae3 = (
+        load_results(RESULTS / name)
+        for name in (
+            "eval_v3_t20.json.gz",
+            "eval_v7_oracle_t20.json.gz",
+            "eval_v8_t20.json.gz",
+            "eval_cvae3_closing_t20.json.gz",
+        )
+    )
+    rates, quality = compare([oracle, v8], "ffhflow-lvm@8", "ffhflow-lvm@7")
+    assert _counts(rates, "similar") == (107, 98, 16, 7)  # 44.6 % against 40.8 %
+    by_group = {r.group: r for r in rates}
+    assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (23, 8)
+    assert round(by_group["novel (split)"].p_value, 3) == 0.011
+    assert _counts(rates, "all") == (211, 187, 39, 15)
+    assert round(by_group["all"].p_value, 4) == 0.0015
+    q = {x.group: x for x in quality}
+    assert (q["all"].relabelled, q["all"].simulated_twice) == (8, 3478)
+    rates, _ = compare([v3, cvae3], "ffhnet-cvae@3", "ffhnet-cvae")
+    assert _counts(rates, "similar") == (115, 111, 13, 9)  # 47.9 % against 46.2 %
+    rates, _ = compare([v3, v8], "ffhflow-lvm@8", "ffhnet-cvae")
+    assert _counts(rates, "similar") == (107, 111, 46, 50)
+    by_group = {r.group: r for r in rates}
+    assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (79, 60)

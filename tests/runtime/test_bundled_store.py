@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "7"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
+    assert {("ffhflow-lvm", "8"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 
@@ -40,11 +40,14 @@ def test_bundled_flows_are_calibrated_and_the_files_small(store: ModelStore) -> 
         assert not path.is_file() or path.stat().st_size <= 50 * 2**20, path  # the store's limit
 
 
-def test_the_default_lvm_samples_at_its_chosen_grasp_temperature(store: ModelStore) -> None:
-    """lvm/7 is lvm/4's files with the Grasp Flow's noise at temperature 0.5
-    (docs/evaluation.md, "Sampling temperature"); lvm/4 stays in the store for rollback."""
+def test_the_default_lvm_samples_cold_and_serves_the_closing_check(store: ModelStore) -> None:
+    """lvm/8 is lvm/7's files with the closing check in its served order (docs/evaluation.md,
+    "The closing check"); lvm/7 is lvm/4's with the Grasp Flow's noise at temperature 0.5
+    ("Sampling temperature"); both stay in the store for rollback."""
     info, pipeline = store.get(None, None)
-    assert (info.name, info.version) == ("ffhflow-lvm", "7")
+    assert (info.name, info.version) == ("ffhflow-lvm", "8")
+    rule = pipeline.closing_rule
+    assert rule is not None and (rule.min_fingers, rule.reach_margin_m) == (4, 0.01)
     assert pipeline.sampling.grasp_temperature == 0.5
     assert pipeline.sampling.prior_temperature == 1.0
     assert (info.grasp_temperature, info.prior_temperature) == (0.5, 1.0)  # what /v1/models says
@@ -67,7 +70,8 @@ def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:
 
 def test_a_derived_version_matches_its_source() -> None:
     """``ffhflow-lvm/4`` is lvm/3 with a new evaluator (``export --generator-from``) and
-    ``ffhflow-lvm/7`` is lvm/4 with sampling temperatures (``eval-sim temperature``): each
+    ``ffhflow-lvm/7`` is lvm/4 with sampling temperatures (``eval-sim temperature``) and
+    ``ffhflow-lvm/8`` lvm/7 with a closing check (``eval-sim closing``): each
     manifest names its source by the source manifest's sha256, and every file it did not
     replace is the source's."""
     import hashlib
@@ -89,4 +93,4 @@ def test_a_derived_version_matches_its_source() -> None:
             assert source["changed"] and manifest["files"] == source_files
         for name, digest in manifest["files"].items():
             assert (digest == source_files[name]) == (name not in replaced), name
-    assert derived >= 2
+    assert derived >= 3

@@ -1,0 +1,197 @@
+"""Which closing check? Every rule of a grid scored offline on a ``--label-free`` run.
+
+A run made with ``ffhflow eval-sim run ... --label-free`` has every collision-free candidate
+simulated. This script rebuilds each of its scenes (same seeds, so the same cloud), draws the
+method's candidates again through the served pipeline (deterministic for a seed), matches
+them to the run's candidates (by their two log-likelihoods, as ``eval-sim compare`` does),
+and runs :func:`service.pipeline.closing.check_closing` on the collision-free ones. Each rule
+of the grid (fewest touching fingers × reach margin) then orders the candidates as the
+pipeline would (those that pass first, the method's order within each group) and the
+protocol's outcome is read off the run's labels: the first executable of the top 20.
+
+Run (2026-12-18, ``docs/evaluation.md`` "The closing check"): the rule is chosen on fresh
+scenes of *train* objects, then read on the benchmark's sets:
+
+    ffhflow eval-sim run --method ffhflow-lvm@7 --objects train --limit 50 --trials 5 \\
+        --label-free --out data/eval_train_lf                      # 11 min 40 s
+    python -m benchmarks.closing_rule data/eval_train_lf/results.json \\
+        results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7   # about 2 min
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from multiprocessing import Pool
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.ranking_headroom import executed_success
+from service.evaluation.methods import load_method
+from service.evaluation.objects import EvalObject, resolve_objects
+from service.evaluation.report import _sets
+from service.evaluation.runner import EvalSettings, load_results
+from service.evaluation.scene import build_scene, trial_seeds
+from service.pipeline.closing import ClosingRule, check_closing
+from service.pipeline.pipeline import collision_scene
+
+MIN_FINGERS = (3, 4, 5)
+REACH_MARGINS_M: tuple[float | None, ...] = (None, 0.0, 0.005, 0.01, 0.02)
+
+
+def _key(grasp_ll: float, prior_ll: float) -> tuple[float, float]:
+    return round(float(grasp_ll), 3), round(float(prior_ll), 3)
+
+
+def trial_checks(
+    obj: EvalObject, records: Sequence[Mapping[str, Any]], method: str, settings: EvalSettings
+) -> list[dict[str, Any]]:
+    """Per trial of one object: the run's labels, in the method's order, of the collision-free
+    candidates the regenerated ones matched, with their closing check (no rule applied)."""
+    generator = load_method(method, "model_store")
+    out = []
+    for record in records:
+        entry = record["methods"][method]
+        stored = entry["candidates"]
+        index = {
+            _key(g, p): i
+            for i, (g, p) in enumerate(
+                zip(stored["grasp_log_likelihood"], stored["prior_log_likelihood"], strict=True)
+            )
+        }
+        seeds = trial_seeds(settings.seed, obj.id, int(record["trial"]))
+        scene = build_scene(
+            obj.urdf, seeds, trial_settings=settings.trial, view_settings=settings.views
+        )
+        try:
+            spec = scene.scene_spec()
+            candidates = generator.generate(
+                scene.points_camera, spec, seed=seeds.method, num_samples=settings.num_samples
+            )
+            collision = collision_scene(spec, scene.points_camera.astype(np.float64))
+        finally:
+            scene.close()
+        matched = [
+            index.get(_key(g, p))
+            for g, p in zip(candidates.grasp_log_prob, candidates.prior_log_prob, strict=True)
+        ]
+        pairs = [
+            (i, j)
+            for i, j in enumerate(matched)
+            if j is not None and not stored["in_collision"][j] and str(j) in entry["sim"]
+        ]
+        usable = [i for i, _ in pairs]
+        rank = [j for _, j in pairs]  # each candidate's position in the run's (method) order
+        grasps = candidates.grasps[np.array(usable, dtype=int)]
+        check = check_closing(
+            grasps.as_matrices(),
+            grasps.joints,
+            np.zeros(len(usable), dtype=bool),
+            collision,
+            ClosingRule(0, reach_margin_m=None),
+        )
+        order = np.argsort(rank, kind="stable")  # the method's own order
+        out.append(
+            {
+                "set": record["set"],
+                "labels": [entry["sim"][str(rank[i])]["label"] for i in order],
+                "fingers": check.touching.sum(axis=1)[order].tolist(),
+                "above_top_m": check.above_top_m[order].tolist(),
+                "unmatched": sum(j is None for j in matched),
+            }
+        )
+    return out
+
+
+def _object_job(job: tuple[EvalObject, list[Mapping[str, Any]], str, EvalSettings]) -> Any:
+    return trial_checks(*job)
+
+
+def _object(recorded: Mapping[str, Any], objects_root: Path) -> EvalObject:
+    """The run's object; found again by set and id when the run's path is gone (a run made
+    in another checkout)."""
+    urdf = Path(recorded["urdf"])
+    if not urdf.is_file():
+        found = resolve_objects(recorded["set"], objects_root=objects_root)
+        urdf = next(o.urdf for o in found if o.id == recorded["id"])
+    return EvalObject(
+        id=recorded["id"],
+        set=recorded["set"],
+        split=recorded["split"],
+        family=recorded["family"],
+        urdf=urdf,
+    )
+
+
+def collect(
+    results: Path, method: str, workers: int, objects_root: Path
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """Every ``ok`` trial of the run, checked, and the run's sets in report order."""
+    run = load_results(results)
+    fields = EvalSettings.model_fields
+    settings = EvalSettings(**{k: v for k, v in run["settings"].items() if k in fields})
+    by_object: dict[str, list[Mapping[str, Any]]] = {}
+    for record in run["records"]:
+        if record.get("status") == "ok" and method in record.get("methods", {}):
+            by_object.setdefault(record["object"], []).append(record)
+    objects = [_object(o, objects_root) for o in run["objects"]]
+    jobs = [(o, by_object[o.id], method, settings) for o in objects if o.id in by_object]
+    with Pool(workers) as pool:
+        trials = [t for chunk in pool.imap(_object_job, jobs) for t in chunk]
+    # a trial without a view counts as a failure, as in the report
+    missing = [r["set"] for r in run["records"] if r.get("status") != "ok"]
+    trials += [{"set": s, "labels": [], "fingers": [], "above_top_m": []} for s in missing]
+    return trials, _sets(run["records"])
+
+
+def served_rate(trials: Sequence[Mapping[str, Any]], rule: ClosingRule | None, top: int) -> float:
+    """Success [%] when ``rule``'s passing candidates go first (None: the method's order)."""
+    wins = 0
+    for trial in trials:
+        fingers = np.asarray(trial["fingers"], dtype=int)
+        above = np.asarray(trial["above_top_m"], dtype=float)
+        passes = np.zeros(len(fingers), dtype=bool)
+        if rule is not None:
+            passes = fingers >= rule.min_fingers
+            if rule.reach_margin_m is not None:
+                passes &= ~(above > rule.reach_margin_m)
+        order = np.argsort(~passes, kind="stable")
+        wins += executed_success(trial["labels"], order.tolist(), top)
+    return 100.0 * wins / len(trials) if trials else math.nan
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", type=Path, nargs="+", help="label-free runs of --method")
+    parser.add_argument("--method", required=True)
+    parser.add_argument("--top", type=int, default=20)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    args = parser.parse_args(argv)
+    by_set: dict[str, list[dict[str, Any]]] = {}
+    sets: list[str] = []
+    for path in args.results:
+        trials, run_sets = collect(path, args.method, args.workers, args.objects_root)
+        for trial in trials:
+            by_set.setdefault(trial["set"], []).append(trial)
+        sets += [s for s in run_sets if s not in sets]
+    unmatched = sum(t.get("unmatched", 0) for ts in by_set.values() for t in ts)
+    rules: list[tuple[str, ClosingRule | None]] = [("none (the method's order)", None)]
+    for fingers, margin in itertools.product(MIN_FINGERS, REACH_MARGINS_M):
+        reach = "no reach test" if margin is None else f"reach margin {margin * 100:g} cm"
+        rules.append((f"≥ {fingers} fingers, {reach}", ClosingRule(fingers, margin)))
+    print(f"`{args.method}`; {unmatched} regenerated candidates matched none of the run's\n")
+    print("| closing rule | " + " | ".join(f"{s} (n {len(by_set[s])})" for s in sets) + " |")
+    print("|---|" + "---|" * len(sets))
+    for name, rule in rules:
+        rates = " | ".join(f"{served_rate(by_set[s], rule, args.top):.1f} %" for s in sets)
+        print(f"| {name} | {rates} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -219,6 +219,11 @@ class ModelInfo:
     ``sampling``)."""
     grasp_temperature: float = 1.0
     """Scale of the Grasp Flow's noise at generate time."""
+    closing_min_fingers: int | None = None
+    """The closing check's fewest touching fingers (manifest ``ranking.closing``); None: the
+    model has no closing check."""
+    closing_reach_margin_m: float | None = None
+    """[m] its reach margin; None: no reach test (or no closing check)."""
 
 
 @dataclass(frozen=True)

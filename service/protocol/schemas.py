@@ -434,6 +434,16 @@ class SamplingOut(BaseModel):
     )
 
 
+class ClosingRuleOut(BaseModel):
+    """The model's closing check (manifest ``ranking.closing``; docs/api.md "Closing check")."""
+
+    min_fingers: int = Field(description="Fewest fingers whose closing touches the cloud.")
+    reach_margin_m: float | None = Field(
+        description="[m] how far the grasp centre may lie above the observed top; null: no "
+        "reach test."
+    )
+
+
 class ModelOut(BaseModel):
     """One served model version."""
 
@@ -453,6 +463,9 @@ class ModelOut(BaseModel):
     error: str | None = None
     calibration: CalibrationOut | None = None
     sampling: SamplingOut = SamplingOut()
+    closing: ClosingRuleOut | None = Field(
+        default=None, description="The closing check of the served order; null: none."
+    )
 
 
 class ModelList(BaseModel):

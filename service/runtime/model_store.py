@@ -294,6 +294,7 @@ class ModelStore:
             joint_names = manifest.joint_names
         except InvalidInput:
             joint_names = ()
+        closing = manifest.ranking.closing
         return ModelInfo(
             name=entry.name,
             version=entry.version,
@@ -310,6 +311,8 @@ class ModelStore:
             calibration=_calibration(manifest),
             prior_temperature=manifest.sampling.prior_temperature,
             grasp_temperature=manifest.sampling.grasp_temperature,
+            closing_min_fingers=None if closing is None else closing.min_fingers,
+            closing_reach_margin_m=None if closing is None else closing.reach_margin_m,
         )
 
     def default_name(self) -> str | None:

@@ -133,3 +133,10 @@ def test_the_sdk_parses_the_closing_check(closing_server, view):
     assert [g.closing.preferred for g in over_rest.grasps if g.closing] == sorted(
         (g.closing.preferred for g in over_rest.grasps if g.closing), reverse=True
     )
+
+
+def test_the_model_list_names_each_versions_closing_rule(closing_server):
+    with closing_server.http() as client:
+        models = client.get("/v1/models").json()["models"]
+    rules = {m["version"]: m["closing"] for m in models if m["name"] == LVM_NAME}
+    assert rules == {"1": None, "2": {"min_fingers": 1, "reach_margin_m": None}}

@@ -40,6 +40,12 @@ def encode_model(dataplane: DataPlane, info: ModelInfo) -> dict[str, object]:
             "prior_temperature": info.prior_temperature,
             "grasp_temperature": info.grasp_temperature,
         },
+        "closing": None
+        if info.closing_min_fingers is None
+        else {
+            "min_fingers": info.closing_min_fingers,
+            "reach_margin_m": info.closing_reach_margin_m,
+        },
     }
 
 

@@ -495,3 +495,17 @@ def test_the_documented_closing_check_numbers():
     assert _counts(rates, "similar") == (107, 111, 46, 50)
     by_group = {r.group: r for r in rates}
     assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (79, 60)
+
+
+def test_the_documented_closing_check_temperature_numbers():
+    """docs/evaluation.md "The closing check": lvm/8 at grasp temperature 0.3 (16) and 0.7
+    (17) on similar, against lvm/8 at 0.5."""
+    from service.evaluation.runner import load_results
+
+    v8, sweep = (
+        load_results(RESULTS / name)
+        for name in ("eval_v8_t20.json.gz", "eval_v16_v17_similar_t20.json.gz")
+    )
+    for version, counts in ((16, (102, 107, 28, 33)), (17, (101, 107, 28, 34))):
+        rates, _ = compare([v8, sweep], f"ffhflow-lvm@{version}", "ffhflow-lvm@8")
+        assert _counts(rates, "similar") == counts, version

@@ -15,13 +15,17 @@ scenes of *train* objects, then read on the benchmark's sets:
     ffhflow eval-sim run --method ffhflow-lvm@7 --objects train --limit 50 --trials 5 \\
         --label-free --out data/eval_train_lf                      # 11 min 40 s
     python -m benchmarks.closing_rule data/eval_train_lf/results.json \\
-        results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7   # about 2 min
+        results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7   # about 3 min
+
+``--save FILE`` also writes every trial's labels, evaluator probabilities, touching-finger
+counts, per-finger closure at contact [rad] (-1: none) and reach, for further analyses.
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import math
 from collections.abc import Mapping, Sequence
 from multiprocessing import Pool
@@ -36,7 +40,7 @@ from service.evaluation.objects import EvalObject, resolve_objects
 from service.evaluation.report import _sets
 from service.evaluation.runner import EvalSettings, load_results
 from service.evaluation.scene import build_scene, trial_seeds
-from service.pipeline.closing import ClosingRule, check_closing
+from service.pipeline.closing import ClosingRule, check_closing, closing_contacts
 from service.pipeline.pipeline import collision_scene
 
 MIN_FINGERS = (3, 4, 5)
@@ -95,12 +99,15 @@ def trial_checks(
             ClosingRule(0, reach_margin_m=None),
         )
         order = np.argsort(rank, kind="stable")  # the method's own order
+        closure = closing_contacts(grasps.as_matrices(), grasps.joints, collision).closure_rad
         out.append(
             {
                 "set": record["set"],
                 "labels": [entry["sim"][str(rank[i])]["label"] for i in order],
                 "fingers": check.touching.sum(axis=1)[order].tolist(),
                 "above_top_m": check.above_top_m[order].tolist(),
+                "closure_rad": np.where(np.isinf(closure), -1.0, closure)[order].tolist(),
+                "evaluator": candidates.evaluator_prob[np.array(usable, dtype=int)][order].tolist(),
                 "unmatched": sum(j is None for j in matched),
             }
         )
@@ -171,6 +178,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--top", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    parser.add_argument(
+        "--save", type=Path, default=None, help="also write every trial's check here (JSON)"
+    )
     args = parser.parse_args(argv)
     by_set: dict[str, list[dict[str, Any]]] = {}
     sets: list[str] = []
@@ -179,6 +189,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for trial in trials:
             by_set.setdefault(trial["set"], []).append(trial)
         sets += [s for s in run_sets if s not in sets]
+    if args.save is not None:
+        args.save.write_text(json.dumps({"sets": sets, "trials": by_set}))
     unmatched = sum(t.get("unmatched", 0) for ts in by_set.values() for t in ts)
     rules: list[tuple[str, ClosingRule | None]] = [("none (the method's order)", None)]
     for fingers, margin in itertools.product(MIN_FINGERS, REACH_MARGINS_M):

@@ -193,3 +193,12 @@ def mustard_view(ycb_dir: Path) -> dict[str, Any]:
         "T_world_camera": T_world_camera,
         "table": (table_point_camera, table_normal_camera),
     }
+
+
+def derive_cli(command: str, store: Path, *extra: str) -> int:
+    """``ffhflow eval-sim COMMAND --model <tiny lvm>@1 --model-store STORE EXTRA...``: the
+    commands that derive a model version (``temperature``, ``closing``); the exit code."""
+    from service.cli import main
+
+    args = ["eval-sim", command, "--model", f"{LVM_NAME}@1", "--model-store", str(store)]
+    return main([*args, *extra])

@@ -28,6 +28,16 @@ from typing import Any
 from service.errors import GraspServiceError, InvalidInput
 
 
+def _derive_arguments(parser: argparse.ArgumentParser) -> None:
+    """The source and target of a command that derives a model version (same files)."""
+    parser.add_argument("--model", required=True, help="NAME@VERSION (or NAME: latest)")
+    parser.add_argument("--model-store", type=Path, default=Path("model_store"))
+    parser.add_argument("--to", required=True, help="the new numeric version")
+    parser.add_argument(
+        "--to-store", type=Path, default=None, help="store of the new version (default: the same)"
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register ``run``, ``report``, ``choose-epsilon``, ``compare`` and ``temperature``."""
     sub = parser.add_subparsers(dest="eval_command", required=True, metavar="ACTION")
@@ -124,12 +134,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         description="derive a model version with other sampling temperatures: the files are "
         "copied byte for byte, the manifest gets the temperatures and a derived_from entry",
     )
-    temperature.add_argument("--model", required=True, help="NAME@VERSION (or NAME: latest)")
-    temperature.add_argument("--model-store", type=Path, default=Path("model_store"))
-    temperature.add_argument("--to", required=True, help="the new numeric version")
-    temperature.add_argument(
-        "--to-store", type=Path, default=None, help="store of the new version (default: the same)"
-    )
+    _derive_arguments(temperature)
     temperature.add_argument("--grasp-temperature", type=float, default=1.0)
     temperature.add_argument("--prior-temperature", type=float, default=1.0)
     temperature.add_argument("--note", default=None, help="why (recorded in sampling.tuned)")
@@ -142,12 +147,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "that pass the closing check first (service.pipeline.closing): the files are copied "
         "byte for byte, the manifest gets ranking.closing and a derived_from entry",
     )
-    closing.add_argument("--model", required=True, help="NAME@VERSION (or NAME: latest)")
-    closing.add_argument("--model-store", type=Path, default=Path("model_store"))
-    closing.add_argument("--to", required=True, help="the new numeric version")
-    closing.add_argument(
-        "--to-store", type=Path, default=None, help="store of the new version (default: the same)"
-    )
+    _derive_arguments(closing)
     closing.add_argument(
         "--min-fingers", type=int, default=4, help="fingers that must touch the cloud (4)"
     )

@@ -6,16 +6,13 @@ import json
 
 import pytest
 
-from tests.fixtures import LVM_NAME, copy_store
+from tests.fixtures import LVM_NAME, copy_store, derive_cli
 
 pytest.importorskip("onnxruntime")
 
 
 def _derive(store, *extra):
-    from service.cli import main
-
-    args = ["eval-sim", "closing", "--model", f"{LVM_NAME}@1", "--model-store", str(store)]
-    return main([*args, *extra])
+    return derive_cli("closing", store, *extra)
 
 
 def test_derived_version_copies_the_files_and_carries_the_rule(tiny_store, tmp_path):

@@ -10,16 +10,13 @@ import pytest
 from service.evaluation.methods import load_method
 from service.evaluation.runner import describe_methods
 from service.types import SceneSpec
-from tests.fixtures import LVM_NAME, copy_store, sphere_cloud
+from tests.fixtures import LVM_NAME, copy_store, derive_cli, sphere_cloud
 
 pytest.importorskip("onnxruntime")
 
 
 def _derive(store, *extra):
-    from service.cli import main
-
-    args = ["eval-sim", "temperature", "--model", f"{LVM_NAME}@1", "--model-store", str(store)]
-    return main([*args, *extra])
+    return derive_cli("temperature", store, *extra)
 
 
 def test_derived_version_copies_the_files_and_samples_cooler(tiny_store, tmp_path):

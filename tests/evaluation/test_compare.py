@@ -228,7 +228,7 @@ def test_cli_reproduces_the_documented_lvm4_against_lvm3_test(tmp_path, capsys):
     assert main([*args[:-1], "nonexistent"]) == 2
 
 
-def _results(*names):
+def _committed(*names):
     """The committed results files ``results/NAME``, loaded."""
     from service.evaluation.runner import load_results
 
@@ -476,7 +476,7 @@ def test_the_documented_onpolicy_only_evaluator_numbers():
 def test_the_documented_closing_check_numbers():
     """docs/evaluation.md "The closing check": lvm/8 (lvm/7 + the check) against lvm/7 on the
     same 640 scenes, and the cVAE with the same check (candidate 3) against the plain cVAE."""
-    v3, oracle, v8, cvae3 = _results(
+    v3, oracle, v8, cvae3 = _committed(
         "eval_v3_t20.json.gz",
         "eval_v7_oracle_t20.json.gz",
         "eval_v8_t20.json.gz",
@@ -502,7 +502,7 @@ def test_the_documented_closing_check_numbers():
 def test_the_documented_closing_check_temperature_numbers():
     """docs/evaluation.md "The closing check": lvm/8 at grasp temperature 0.3 (16) and 0.7
     (17) on similar, against lvm/8 at 0.5."""
-    v8, sweep = _results("eval_v8_t20.json.gz", "eval_v16_v17_similar_t20.json.gz")
+    v8, sweep = _committed("eval_v8_t20.json.gz", "eval_v16_v17_similar_t20.json.gz")
     for version, counts in ((16, (102, 107, 28, 33)), (17, (101, 107, 28, 34))):
         rates, _ = compare([v8, sweep], f"ffhflow-lvm@{version}", "ffhflow-lvm@8")
         assert _counts(rates, "similar") == counts, version

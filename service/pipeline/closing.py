@@ -12,12 +12,12 @@ within the cloud radius of an observed point is that finger's *closure at contac
 
 It sees only the observed side: a finger that wraps around the unseen back touches nothing
 here. The check is therefore a ranking signal, not a verdict (``docs/evaluation.md``,
-"Closing contacts", has the measured success rates per number of touching fingers).
+"The closing check", has the measured success rates per number of touching fingers).
 
 A second, simpler test comes with it when the scene has a support plane: the *grasp centre*
-(:data:`GRASP_CENTRE_PALM`, under the proximal phalanges) must not lie above the highest
-observed point, measured along the plane's normal. A hand whose grasp centre is above the
-object's top closes its fingers over the top edge only.
+(:data:`GRASP_CENTRE_PALM`, under the proximal phalanges) may lie at most a margin (1 cm by
+default) above the highest observed point, measured along the plane's normal. A hand whose
+grasp centre is well above the object's top closes its fingers over the top edge only.
 
 :func:`check_closing` applies both to the collision-free grasps of a ranked batch
 (:class:`ClosingRule`, from the manifest's ``ranking.closing``), and :func:`preferred_order`
@@ -51,8 +51,8 @@ where the closing fingers hold an object."""
 
 CLOSING_STEPS_RAD: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(1, 17))
 """Flexion [rad] added to every proximal and medial joint at each step of the sweep: 0.1 to
-1.6 rad. The lift test closes at 2.5 rad/s for at most 0.8 s (2 rad), and every finger of
-the hand reaches its upper limit within 1.6 rad of the open pre-shape."""
+1.6 rad. The lift test closes at 2.5 rad/s for at most 0.8 s (2 rad), and every flexion joint
+of the hand reaches its upper limit within 1.49 rad of its lower one."""
 
 _MOVING_LINKS = ("proximal", "medial", "distal")
 _FLEXION_COLUMNS = np.array(

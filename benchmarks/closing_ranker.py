@@ -1,7 +1,7 @@
 """Could a learned ranker use the closing check better than lvm/8's rule? An offline answer.
 
 Reads the per-trial checks that ``benchmarks/closing_rule.py --save`` writes (labels,
-evaluator probabilities, per-finger closure, reach of every collision-free candidate of a
+evaluator probabilities, which fingers touch, reach of every collision-free candidate of a
 ``--label-free`` run) and fits a *conditional logit* on the ``--train-on`` set's trials: a
 linear score over the candidate's features, trained so that within each trial the softmax
 over its executable candidates puts its mass on those that lift (the order within a view is
@@ -27,7 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.ranking_headroom import executed_success
+from benchmarks.closing_rule import passes, served
+from benchmarks.ranking_headroom import print_rates
+from service.pipeline.closing import ClosingRule
 from service.typed import Float64Array
 
 L2_GRID = (0.1, 1.0, 10.0)
@@ -37,10 +39,10 @@ FEATURES = ("evaluator logit", *(f"{f} touches" for f in "TIMRL"), "≥ 4 touch"
 def features(trial: Mapping[str, Any]) -> Float64Array:
     """(F, 10) features of a trial's candidates (method order)."""
     probability = np.clip(np.asarray(trial["evaluator"], dtype=float), 1e-6, 1 - 1e-6)
-    touching = (np.asarray(trial["closure_rad"], dtype=float).reshape(-1, 5) >= 0).astype(float)
+    touching = np.asarray(trial["touching"], dtype=float).reshape(-1, 5)
     above = np.array([0.0 if a is None else a for a in trial["above_top_m"]], dtype=float)
     fingers = np.asarray(trial["fingers"], dtype=int)
-    rule = (fingers >= 4) & ~(above > 0.01)
+    rule = passes(trial, ClosingRule())  # lvm/8's
     return np.column_stack(
         [
             np.log(probability / (1 - probability)),
@@ -76,16 +78,6 @@ def fit(trials: Sequence[Mapping[str, Any]], l2: float, steps: int = 300, rate: 
     return mean, scale, weights
 
 
-def served(trials: Sequence[Mapping[str, Any]], score: Any, top: int = 20) -> float:
-    """Success [%] when each trial's candidates are ordered by ``score(trial)`` (stable)."""
-    wins = 0
-    for trial in trials:
-        if trial["labels"]:
-            order = np.argsort(-score(trial), kind="stable")
-            wins += executed_success(trial["labels"], order.tolist(), top)
-    return 100.0 * wins / len(trials)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checks", type=Path, help="closing_rule.py --save output")
@@ -93,9 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     saved = json.loads(args.checks.read_text())
     sets, by_set = saved["sets"], saved["trials"]
-    rows: list[tuple[str, Any]] = [
-        ("the method's order", lambda t: -np.arange(len(t["labels"]), dtype=float)),
-        ("lvm/8's rule", lambda t: features(t)[:, -1] - 1e-6 * np.arange(len(t["labels"]))),
+    scores: list[tuple[str, Any]] = [
+        ("the method's order", lambda t: np.zeros(len(t["labels"]))),
+        ("lvm/8's rule", lambda t: passes(t, ClosingRule())),
     ]
     for l2 in L2_GRID:
         mean, scale, weights = fit(by_set[args.train_on], l2)
@@ -103,17 +95,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"L2 {l2}: "
             + ", ".join(f"{n} {w:+.2f}" for n, w in zip(FEATURES, weights, strict=True))
         )
-        rows.append(
+        scores.append(
             (
                 f"conditional logit, L2 {l2}",
                 lambda t, m=mean, s=scale, w=weights: ((features(t) - m) / s) @ w,
             )
         )
     print(f"\nfitted on {args.train_on!r}\n")
-    print("| ranking | " + " | ".join(f"{s} (n {len(by_set[s])})" for s in sets) + " |")
-    print("|---|" + "---|" * len(sets))
-    for name, score in rows:
-        print(f"| {name} | " + " | ".join(f"{served(by_set[s], score):.1f} %" for s in sets) + " |")
+    rows = [(name, lambda trials, score=score: served(trials, score)) for name, score in scores]
+    print_rates("ranking", rows, sets, by_set)
     return 0
 
 

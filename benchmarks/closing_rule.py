@@ -17,8 +17,10 @@ scenes of *train* objects, then read on the benchmark's sets:
     python -m benchmarks.closing_rule data/eval_train_lf/results.json \\
         results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7   # about 3 min
 
+It also prints, per set, how often a candidate lifts by the number of fingers that touch, and
+how often each finger touches.
 ``--save FILE`` also writes every trial's labels, evaluator probabilities, touching-finger
-counts, per-finger closure at contact [rad] (-1: none) and reach, for further analyses.
+counts, which fingers touch and the reach, for further analyses (``closing_ranker.py``).
 """
 
 from __future__ import annotations
@@ -34,13 +36,14 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.ranking_headroom import executed_success
+from benchmarks.ranking_headroom import executed_success, print_rates
 from service.evaluation.methods import load_method
 from service.evaluation.objects import EvalObject, resolve_objects
 from service.evaluation.report import _sets
 from service.evaluation.runner import EvalSettings, load_results
 from service.evaluation.scene import build_scene, trial_seeds
-from service.pipeline.closing import ClosingRule, check_closing, closing_contacts
+from service.hand import FINGERS
+from service.pipeline.closing import ClosingRule, check_closing
 from service.pipeline.pipeline import collision_scene
 
 MIN_FINGERS = (3, 4, 5)
@@ -99,14 +102,13 @@ def trial_checks(
             ClosingRule(0, reach_margin_m=None),
         )
         order = np.argsort(rank, kind="stable")  # the method's own order
-        closure = closing_contacts(grasps.as_matrices(), grasps.joints, collision).closure_rad
         out.append(
             {
                 "set": record["set"],
                 "labels": [entry["sim"][str(rank[i])]["label"] for i in order],
                 "fingers": check.touching.sum(axis=1)[order].tolist(),
                 "above_top_m": check.above_top_m[order].tolist(),
-                "closure_rad": np.where(np.isinf(closure), -1.0, closure)[order].tolist(),
+                "touching": check.touching[order].tolist(),
                 "evaluator": candidates.evaluator_prob[np.array(usable, dtype=int)][order].tolist(),
                 "unmatched": sum(j is None for j in matched),
             }
@@ -155,20 +157,52 @@ def collect(
     return trials, _sets(run["records"])
 
 
-def served_rate(trials: Sequence[Mapping[str, Any]], rule: ClosingRule | None, top: int) -> float:
-    """Success [%] when ``rule``'s passing candidates go first (None: the method's order)."""
+def passes(trial: Mapping[str, Any], rule: ClosingRule) -> np.ndarray:
+    """(F,) bool: the trial's candidates that pass ``rule`` (the reach test skipped where the
+    height is unknown, as in :func:`service.pipeline.closing.check_closing`)."""
+    ok = np.asarray(trial["fingers"], dtype=int) >= rule.min_fingers
+    if rule.reach_margin_m is not None:
+        above = np.array([math.nan if a is None else a for a in trial["above_top_m"]], float)
+        ok &= ~(above > rule.reach_margin_m)
+    return ok
+
+
+def served(trials: Sequence[Mapping[str, Any]], score: Any, top: int = 20) -> float:
+    """Success [%] when each trial's candidates are ordered by ``score(trial)``, highest
+    first, ties in the method's order (a trial without a candidate is a failure)."""
     wins = 0
     for trial in trials:
-        fingers = np.asarray(trial["fingers"], dtype=int)
-        above = np.asarray(trial["above_top_m"], dtype=float)
-        passes = np.zeros(len(fingers), dtype=bool)
-        if rule is not None:
-            passes = fingers >= rule.min_fingers
-            if rule.reach_margin_m is not None:
-                passes &= ~(above > rule.reach_margin_m)
-        order = np.argsort(~passes, kind="stable")
-        wins += executed_success(trial["labels"], order.tolist(), top)
+        if trial["labels"]:
+            order = np.argsort(-np.asarray(score(trial), dtype=float), kind="stable")
+            wins += executed_success(trial["labels"], order.tolist(), top)
     return 100.0 * wins / len(trials) if trials else math.nan
+
+
+def served_rate(trials: Sequence[Mapping[str, Any]], rule: ClosingRule | None, top: int) -> float:
+    """Success [%] when ``rule``'s passing candidates go first (None: the method's order)."""
+    if rule is None:
+        return served(trials, lambda t: np.zeros(len(t["labels"])), top)
+    return served(trials, lambda t: passes(t, rule), top)
+
+
+def by_fingers(trials: Sequence[Mapping[str, Any]]) -> str:
+    """How often the labelled collision-free candidates lift, by how many fingers touch."""
+    counts = np.zeros((6, 2), dtype=int)  # fingers -> (candidates, lifted)
+    for trial in trials:
+        for fingers, label in zip(trial["fingers"], trial["labels"], strict=True):
+            counts[fingers] += (1, label == "success")
+    return ", ".join(
+        f"{f}: {100 * lifted / n:.1f} % of {n}" for f, (n, lifted) in enumerate(counts) if n
+    )
+
+
+def touch_rates(trials: Sequence[Mapping[str, Any]]) -> str:
+    """How often each finger's sweep touches the cloud, over the labelled candidates."""
+    touching = [row for trial in trials for row in trial.get("touching", [])]
+    if not touching:
+        return "no candidates"
+    rates = np.mean(np.asarray(touching, dtype=float), axis=0)
+    return ", ".join(f"{name} {100 * r:.0f} %" for name, r in zip(FINGERS, rates, strict=True))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -197,11 +231,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         reach = "no reach test" if margin is None else f"reach margin {margin * 100:g} cm"
         rules.append((f"≥ {fingers} fingers, {reach}", ClosingRule(fingers, margin)))
     print(f"`{args.method}`; {unmatched} regenerated candidates matched none of the run's\n")
-    print("| closing rule | " + " | ".join(f"{s} (n {len(by_set[s])})" for s in sets) + " |")
-    print("|---|" + "---|" * len(sets))
-    for name, rule in rules:
-        rates = " | ".join(f"{served_rate(by_set[s], rule, args.top):.1f} %" for s in sets)
-        print(f"| {name} | {rates} |")
+    for s in sets:
+        print(f"{s}: candidates lifting, by touching fingers: {by_fingers(by_set[s])}")
+        print(f"{s}: each finger touches in: {touch_rates(by_set[s])}")
+    print()
+    rows = [
+        (name, lambda trials, rule=rule: served_rate(trials, rule, args.top))
+        for name, rule in rules
+    ]
+    print_rates("closing rule", rows, sets, by_set)
     return 0
 
 

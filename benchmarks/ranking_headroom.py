@@ -143,6 +143,19 @@ def density_only(sigma_t: float, sigma_r: float) -> Scorer:
     return lambda c, q, e: kernel_density(c, q, sigma_t, sigma_r)
 
 
+def print_rates(
+    label: str,
+    rows: Sequence[tuple[str, Callable[[Sequence[Any]], float]]],
+    sets: Sequence[str],
+    by_set: Mapping[str, Sequence[Any]],
+) -> None:
+    """A Markdown table: one row per (name, success [%] of a set's trials), one column a set."""
+    print(f"| {label} | " + " | ".join(f"{s} (n {len(by_set[s])})" for s in sets) + " |")
+    print("|---|" + "---|" * len(sets))
+    for name, measure in rows:
+        print(f"| {name} | " + " | ".join(f"{measure(by_set[s]):.1f} %" for s in sets) + " |")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path)
@@ -183,10 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
     ]
     print(f"`{args.method}`, {args.results}; σ and α chosen on {args.tune_on!r} only\n")
-    print("| ranking | " + " | ".join(f"{s} (n {len(by_set[s])})" for s in sets) + " |")
-    print("|---|" + "---|" * len(sets))
-    for name, measure in rows:
-        print(f"| {name} | " + " | ".join(f"{measure(by_set[s]):.1f} %" for s in sets) + " |")
+    print_rates("ranking", rows, sets, by_set)
     return 0
 
 

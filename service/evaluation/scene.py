@@ -24,7 +24,8 @@ View visibility of a grasp (the x-axis of the view-uncertainty analysis), two me
 - ``visible_fraction``: the object's surface is sampled (:data:`SURFACE_SAMPLES` points,
   seeded) at its settled pose; a sample is *seen* when an observed point lies within
   :data:`SEEN_RADIUS_M` of it. The hand's *approach region* is the set of samples within
-  :data:`REGION_RADIUS_M` of the grasp centre (``palm_link`` point :data:`GRASP_CENTRE`,
+  :data:`REGION_RADIUS_M` of the grasp centre (``palm_link`` point
+  :data:`~service.pipeline.closing.GRASP_CENTRE_PALM`,
   under the proximal phalanges, 2 cm below the palm plane) whose outward normal faces the
   palm (n · palm +z > 0). ``visible_fraction`` = seen samples / region samples (NaN for an
   empty region: the hand is nowhere near the surface).
@@ -48,7 +49,7 @@ from service.data.datagen import ObjectSeeds, ViewData, ViewSettings, render_vie
 from service.errors import InvalidInput
 from service.geometry.grasps import GraspBatch
 from service.geometry.rotations import invert_transform
-from service.pipeline.closing import GRASP_CENTRE_PALM
+from service.pipeline.closing import grasp_centres as palm_grasp_centres
 from service.sim.trial import TrialSettings, TrialWorld
 from service.typed import Float32Array, Float64Array
 from service.types import SceneSpec
@@ -57,9 +58,6 @@ MAX_VIEW_ATTEMPTS = 5
 SURFACE_SAMPLES = 2000
 SEEN_RADIUS_M = 0.005
 REGION_RADIUS_M = 0.04
-GRASP_CENTRE = GRASP_CENTRE_PALM
-"""[m] in ``palm_link``: the heuristic's grasp point (``GRASP_OFFSET_M``) 2 cm below the palm
-plane, where the grasped surface lies (docs/frames.md, "Palm frame")."""
 
 
 @dataclass(frozen=True)
@@ -200,9 +198,8 @@ class Visibility:
 
     def of(self, grasps_world: GraspBatch) -> tuple[Float64Array, Float64Array]:
         """(K,) ``visible_fraction`` and (K,) ``approach_alignment`` of world-frame grasps."""
-        rotations, translations = grasps_world.rotations, grasps_world.translations
-        centres = translations + rotations @ GRASP_CENTRE
-        palm_z = rotations[:, :, 2]
+        centres = grasp_centres(grasps_world)
+        palm_z = grasps_world.rotations[:, :, 2]
         near = (
             np.linalg.norm(self.samples[None, :, :] - centres[:, None, :], axis=2) < REGION_RADIUS_M
         )
@@ -216,9 +213,8 @@ class Visibility:
 
 
 def grasp_centres(grasps: GraspBatch) -> Float64Array:
-    """(K, 3) [m] the grasp centre (:data:`GRASP_CENTRE`) of each grasp, in its frame."""
-    centres: Float64Array = grasps.translations + grasps.rotations @ GRASP_CENTRE
-    return centres
+    """(K, 3) [m] the grasp centre (``GRASP_CENTRE_PALM``) of each grasp, in its frame."""
+    return palm_grasp_centres(grasps.rotations, grasps.translations)
 
 
 def rotation_angles(a: Float64Array, b: Float64Array) -> Float64Array:

@@ -86,11 +86,9 @@ class ClosingContacts:
         closure_rad: (N, 5) float [rad], fingers in :data:`service.hand.FINGERS` order: the
             flexion added to the pre-shape when the finger first touches the cloud; ``inf``
             where it closes to its limit (or through the sweep) without touching.
-        steps_rad: The sweep's flexion steps [rad].
     """
 
     closure_rad: Float64Array = field(repr=False)
-    steps_rad: tuple[float, ...]
 
     @property
     def touching(self) -> BoolArray:
@@ -136,7 +134,7 @@ def closing_contacts(
     count = len(palms)
     closure = np.full((count, len(FINGERS)), np.inf)
     if count == 0 or scene.cloud is None:
-        return ClosingContacts(closure_rad=closure, steps_rad=tuple(float(s) for s in steps))
+        return ClosingContacts(closure_rad=closure)
     closed = closing_joints(joints, tuple(float(s) for s in steps)).reshape(-1, 15)
     shapes, columns = _finger_shapes()
     poses = collision_shape_poses(np.tile(palms, (len(steps), 1, 1)), closed)[:, columns]
@@ -150,7 +148,7 @@ def closing_contacts(
         for link, part in result.contacts[placement]:
             if part == CLOUD_PART:
                 closure[grasp, _FINGER_OF_LINK[link]] = steps[step]
-    return ClosingContacts(closure_rad=closure, steps_rad=tuple(float(s) for s in steps))
+    return ClosingContacts(closure_rad=closure)
 
 
 @dataclass(frozen=True)
@@ -214,9 +212,10 @@ class ClosingCheck:
         return tuple(name for name, hit in zip(FINGERS, self.touching[i], strict=True) if hit)
 
 
-def grasp_centres(palm_poses: Float64Array) -> Float64Array:
-    """(N, 3) [m]: :data:`GRASP_CENTRE_PALM` of each (N, 4, 4) palm pose, in the poses' frame."""
-    centres: Float64Array = palm_poses[:, :3, :3] @ GRASP_CENTRE_PALM + palm_poses[:, :3, 3]
+def grasp_centres(rotations: Float64Array, translations: Float64Array) -> Float64Array:
+    """(N, 3) [m]: :data:`GRASP_CENTRE_PALM` of N palm poses ((N, 3, 3) rotations, (N, 3)
+    translations [m]), in the poses' frame."""
+    centres: Float64Array = translations + rotations @ GRASP_CENTRE_PALM
     return centres
 
 
@@ -248,7 +247,8 @@ def check_closing(
         if scene.plane is not None and scene.cloud is not None:
             up = scene.plane.normal
             top = float(np.max(scene.cloud @ up))
-            above[free] = grasp_centres(palm_poses[free]) @ up - top
+            centres = grasp_centres(palm_poses[free, :3, :3], palm_poses[free, :3, 3])
+            above[free] = centres @ up - top
     passes = checked & (touching.sum(axis=1) >= rule.min_fingers)
     if rule.reach_margin_m is not None:
         # without a plane ``above`` is NaN: the reach test is skipped, not failed

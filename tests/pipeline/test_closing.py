@@ -95,7 +95,7 @@ def test_the_reach_test_measures_the_grasp_centre_against_the_observed_top(cube_
     joints = np.tile(OPEN_PRESHAPE, (2, 1))
     check = check_closing(poses, joints, np.zeros(2, bool), cube_scene, ClosingRule())
     top = CUBE_SIZE / 2
-    expected = grasp_centres(poses)[:, 2] - top
+    expected = grasp_centres(poses[:, :3, :3], poses[:, :3, 3])[:, 2] - top
     assert np.allclose(check.above_top_m, expected)
     assert check.above_top_m[0] == pytest.approx(POWER_GRASP[2] + GRASP_CENTRE_PALM[2] - top)
     # 1 cm above the top, within the default margin; the raised hand fails both tests

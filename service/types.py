@@ -188,7 +188,23 @@ class EvaluateRequest:
 
 @dataclass(frozen=True)
 class EvaluateResult:
-    """Scores for supplied grasps (in the caller's order, not ranked)."""
+    """Scores for supplied grasps (in the caller's order, not ranked).
+
+    Attributes:
+        model: Model name.
+        version: Model version.
+        evaluator_success_prob: (K,) float, the evaluator's p(success) in [0, 1] (NaN when
+            the model ships no evaluator).
+        grasp_log_likelihood: (K,) float, the Grasp Flow log-density (NaN for the cVAE).
+        collision: Their collision flags, or None when no scene was given.
+        object: The object's uncertainty.
+        closing: Their closing check (:class:`service.pipeline.closing.ClosingCheck`), or
+            None when the model has no ``ranking.closing``, no scene was given or the scene
+            leaves out the cloud. Reported per grasp in the caller's order: unlike
+            generate, evaluate never moves the grasps that pass ahead.
+        timings_ms: Per-stage wall time [ms], e.g. bps, prior_flow, grasp_flow, evaluate,
+            collision, closing.
+    """
 
     model: str
     version: str
@@ -196,6 +212,7 @@ class EvaluateResult:
     grasp_log_likelihood: Float64Array
     collision: CollisionFlags | None
     object: ObjectUncertainty
+    closing: ClosingCheck | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 

@@ -31,14 +31,16 @@ of the flows (stage ``cvae``): it has no likelihood, so it is ranked by the eval
 (epsilon 1) and its ``grasp_log_likelihood``, ``view_certainty`` and object uncertainty are
 NaN ("not available"; REST sends null).
 
-``evaluate()`` scores caller-supplied grasps. The Grasp Flow density log p(g | z) needs a
-latent, which a supplied grasp does not come with: for FFHFlow-lvm the pipeline draws
-``evaluate_latents`` latents from the Prior Flow (fixed seed ``evaluate_seed``, so the
-answer is deterministic) and reports, per grasp, the **maximum** over them of
-log p(g | z_j), i.e. the density under the most plausible of the sampled latents, which is on
-the scale of what ``generate()`` reports for its own samples (``evaluate_reduction =
-"logmeanexp"`` instead gives the Monte-Carlo estimate of the marginal log p(g | x), which is
-systematically lower). For the cnf the density is log p(g | x) directly.
+``evaluate()`` scores caller-supplied grasps (collision and closing checks as in stage 8, in
+the request frame, but reported in the caller's order, never reordered). The Grasp Flow
+density log p(g | z) needs a latent, which a supplied grasp does not come with: for
+FFHFlow-lvm the pipeline draws ``evaluate_latents`` latents from the Prior Flow (fixed seed
+``evaluate_seed``, so the answer is deterministic) and reports, per grasp, the **maximum**
+over them of log p(g | z_j), i.e. the density under the most plausible of the sampled
+latents, which is on the scale of what ``generate()`` reports for its own samples
+(``evaluate_reduction = "logmeanexp"`` instead gives the Monte-Carlo estimate of the marginal
+log p(g | x), which is systematically lower). For the cnf the density is log p(g | x)
+directly.
 
 The pipeline never imports torch or onnxruntime; it runs graphs through a
 :class:`~service.pipeline.encoding.GraphRunner`.
@@ -635,7 +637,9 @@ class GraspPipeline:
     # ------------------------------------------------------------------ evaluate
 
     def evaluate(self, request: EvaluateRequest) -> EvaluateResult:
-        """Score supplied grasps (evaluator, Grasp Flow density, collisions), in their order.
+        """Score supplied grasps (evaluator, Grasp Flow density, collisions and, when the
+        model has ``ranking.closing`` and the scene uses the cloud, the closing check), in
+        their order: the closing check is reported per grasp, never used to reorder.
 
         Raises:
             InvalidInput: A bad request field (named in ``field``).
@@ -662,12 +666,22 @@ class GraspPipeline:
         else:
             log_pg, obj = self._densities(centred, feature, timer)
         probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, centred))
-        collision = None
+        collision = closing = None
         if request.scene is not None:
             scene_spec = request.scene
             with timer.stage("collision"):
                 scene = collision_scene(scene_spec, points, cloud_radius=self.settings.cloud_radius)
                 collision = check_collisions(request.grasps, scene)
+            if self.closing_rule is not None and scene.cloud is not None:
+                # Reported per grasp only: evaluate keeps the caller's order.
+                with timer.stage("closing"):
+                    closing = check_closing(
+                        request.grasps.as_matrices(),
+                        request.grasps.joints_in_order(JOINT_NAMES_15),
+                        collision.in_collision,
+                        scene,
+                        self.closing_rule,
+                    )
         return EvaluateResult(
             model=self.name,
             version=self.version,
@@ -675,6 +689,7 @@ class GraspPipeline:
             grasp_log_likelihood=log_pg,
             collision=collision,
             object=obj,
+            closing=closing,
             timings_ms=timer.ms,
         )
 

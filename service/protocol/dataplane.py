@@ -819,7 +819,8 @@ class DataPlane:
         )
 
     async def evaluate(self, request: EvaluateRequest, *, call: Call) -> EvaluateResult:
-        """Scores and collision flags for supplied grasps, in the caller's order."""
+        """Scores, collision flags and closing checks for supplied grasps, in the caller's
+        order."""
         points = check_points(request.points)
         if len(points) > self.limits.max_points:
             raise PayloadTooLarge(

@@ -233,7 +233,8 @@ class Collision(BaseModel):
 
 class ClosingOut(BaseModel):
     """The closing check of one grasp: its fingers swept closed against the request's cloud
-    (service.pipeline.closing). Grasps with ``preferred`` come first in the response."""
+    (service.pipeline.closing). In a generate response grasps with ``preferred`` come first;
+    evaluate keeps the caller's order."""
 
     checked: bool = Field(description="False for a grasp in collision (not checked).")
     fingers: list[str] = Field(description="Fingers whose closing touches the cloud.")
@@ -331,6 +332,11 @@ class EvaluatedGrasp(BaseModel):
     index: int
     scores: EvaluatedScores
     collision: Collision | None = None
+    closing: ClosingOut | None = Field(
+        default=None,
+        description="null when the model has no closing check, there is no scene or the "
+        "scene leaves out the cloud; reported only: results keep the caller's order.",
+    )
 
 
 class EvaluateGraspsResponse(BaseModel):

@@ -555,3 +555,40 @@ def test_the_closing_check_reorders_the_checked_grasps_and_reports_them(closing_
     plain_order = closing.generate(request(view, scene=no_cloud, num_samples=200, top_k=200))
     assert plain_order.closing is None
     assert np.all(np.diff(plain_order.scores.score) <= 0)
+
+
+def test_evaluate_reports_the_closing_check_in_the_callers_order(closing_pipelines, view):
+    plain, closing = closing_pipelines
+    point, normal = view["table"]
+    scene = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=True)
+    generated = closing.generate(request(view, scene=scene, num_samples=200, top_k=200))
+    check = generated.closing
+    assert check is not None and 0 < check.passes.sum() < len(check.passes)
+    # reversed, the passing grasps (generate's first) come last: a reordering evaluate would
+    # bring them back to the front
+    order = np.arange(len(generated.grasps))[::-1]
+    ask = EvaluateRequest(points=view["points"], grasps=generated.grasps[order], scene=scene)
+    result = closing.evaluate(ask)
+    got = result.closing
+    assert got is not None and "closing" in result.timings_ms
+    k = len(order)
+    assert got.checked.shape == got.passes.shape == got.above_top_m.shape == (k,)
+    assert got.touching.shape == (k, 5) and got.touching.dtype == bool
+    assert got.rule == closing.closing_rule
+    assert np.any(np.diff(got.passes.astype(int)) > 0), "the caller's order, not passes first"
+    # the same check generate reported for the same grasps, in the order they were sent
+    expected = check.take(order)
+    for name in ("checked", "touching", "passes"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    np.testing.assert_array_equal(np.isnan(got.above_top_m), ~got.checked)  # NaN: unchecked
+    np.testing.assert_allclose(got.above_top_m, expected.above_top_m, rtol=0, atol=1e-12)
+    assert result.collision is not None
+    np.testing.assert_array_equal(got.checked, ~result.collision.in_collision)
+    np.testing.assert_allclose(
+        result.evaluator_success_prob, generated.scores.evaluator_success_prob[order], atol=1e-6
+    )
+    # nothing to report: no rule, no scene, or a scene without the cloud
+    no_cloud = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=False)
+    for pipeline, spec in ((plain, scene), (closing, None), (closing, no_cloud)):
+        other = pipeline.evaluate(dataclasses.replace(ask, scene=spec))
+        assert other.closing is None and "closing" not in other.timings_ms

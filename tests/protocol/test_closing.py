@@ -1,5 +1,6 @@
 """The closing check on the wire: REST, gRPC and the SDK report the same check of the same
-grasps, preferred grasps first, and nothing when the model or the scene has none."""
+grasps, preferred grasps first from generate, in the caller's order from evaluate, and nothing
+when the model or the scene has none."""
 
 from __future__ import annotations
 
@@ -41,7 +42,9 @@ def closing_server(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -
         yield running
 
 
-def _rest(running: Running, view: tuple, version: str, use_cloud: bool = True) -> dict:
+def _rest(
+    running: Running, view: tuple, version: str, use_cloud: bool = True, **extra: object
+) -> dict:
     cloud, point, normal = view
     body = {
         "points": cloud.tolist(),
@@ -54,6 +57,7 @@ def _rest(running: Running, view: tuple, version: str, use_cloud: bool = True) -
             "support_plane": {"point": point, "normal": normal},
             "use_cloud": use_cloud,
         },
+        **extra,
     }
     with running.http() as client:
         response = client.post("/v1/grasps/generate", json=body)
@@ -140,3 +144,162 @@ def test_the_model_list_names_each_versions_closing_rule(closing_server):
         models = client.get("/v1/models").json()["models"]
     rules = {m["version"]: m["closing"] for m in models if m["name"] == LVM_NAME}
     assert rules == {"1": None, "2": {"min_fingers": 1, "reach_margin_m": None}}
+
+
+# --------------------------------------------------------------------------- evaluate
+
+
+def _rest_evaluate(
+    running: Running, view: tuple, grasps: list[dict], version: str, scene: bool | None = True
+) -> dict:
+    """``scene``: True = plane and cloud, False = plane only, None = no scene."""
+    cloud, point, normal = view
+    body: dict = {
+        "points": cloud.tolist(),
+        "frame_id": "camera_optical",
+        "model": {"name": LVM_NAME, "version": version},
+        "grasps": grasps,
+    }
+    if scene is not None:
+        body["scene"] = {"support_plane": {"point": point, "normal": normal}, "use_cloud": scene}
+    with running.http() as client:
+        response = client.post("/v1/grasps/evaluate", json=body)
+    assert response.status_code == 200, response.text
+    return response.json()
+
+
+@pytest.fixture(scope="module")
+def generated(closing_server, view) -> dict:
+    """Version 2's generate answer, with exact 4x4 poses to send back."""
+    return _rest(closing_server, view, "2", include_matrix=True)
+
+
+def _reversed_inputs(generated: dict) -> list[dict]:
+    """Generate's grasps as evaluate inputs, last first (its preferred grasps last)."""
+    return [
+        {"palm_pose": {"matrix": g["palm_pose"]["matrix"]}, "joint_positions": g["joint_positions"]}
+        for g in reversed(generated["grasps"])
+    ]
+
+
+def test_rest_and_grpc_evaluate_report_generates_closing_check_in_the_callers_order(
+    closing_server, view, generated
+):
+    inputs = _reversed_inputs(generated)
+    expected = [g["closing"] for g in reversed(generated["grasps"])]
+    assert all(c is not None for c in expected)
+    rest = _rest_evaluate(closing_server, view, inputs, "2")
+    assert [r["index"] for r in rest["results"]] == list(range(len(inputs)))
+    checks = [r["closing"] for r in rest["results"]]
+    # the same grasps' check, in the order they were sent
+    height = "grasp_centre_above_top_m"
+    for check, want in zip(checks, expected, strict=True):
+        assert {**check, height: None} == {**want, height: None}
+        if want[height] is None:
+            assert check[height] is None
+        else:
+            assert check[height] == pytest.approx(want[height], rel=0, abs=1e-12)
+    preferred = [c["preferred"] for c in checks]
+    assert any(preferred) and preferred != sorted(preferred, reverse=True), "not reordered"
+    for result, check in zip(rest["results"], checks, strict=True):
+        assert check["checked"] == (not result["collision"]["in_collision"])
+    assert "closing" in rest["timings"]
+    cloud, point, normal = view
+    with closing_server.grpc_channel() as channel:
+        reply = pb_grpc.GraspServiceStub(channel).Evaluate(
+            pb.EvaluateRequest(
+                points=cloud.astype("<f4").tobytes(),
+                frame_id="camera_optical",
+                model=pb.ModelRef(name=LVM_NAME, version="2"),
+                scene=pb.Scene(support_plane=pb.SupportPlane(point=point, normal=normal)),
+                grasps=[
+                    pb.GraspIn(
+                        matrix=[v for row in g["palm_pose"]["matrix"] for v in row],
+                        joint_positions=g["joint_positions"],
+                    )
+                    for g in inputs
+                ],
+            )
+        )
+    assert len(reply.results) == len(checks)
+    for mine, check in zip(reply.results, checks, strict=True):
+        assert mine.HasField("closing")
+        assert (mine.closing.checked, mine.closing.preferred) == (
+            check["checked"],
+            check["preferred"],
+        )
+        assert list(mine.closing.fingers) == check["fingers"]
+        above = mine.closing.grasp_centre_above_top_m
+        if check["grasp_centre_above_top_m"] is None:
+            assert math.isnan(above)
+        else:
+            assert above == pytest.approx(check["grasp_centre_above_top_m"])
+
+
+def test_evaluate_reports_no_closing_check_without_the_rule_the_scene_or_the_cloud(
+    closing_server, view, generated
+):
+    inputs = _reversed_inputs(generated)[:10]
+    for version, scene in (("1", True), ("2", None), ("2", False)):
+        results = _rest_evaluate(closing_server, view, inputs, version, scene)["results"]
+        assert all(r["closing"] is None for r in results), (version, scene)
+    cloud, point, normal = view
+    with closing_server.grpc_channel() as channel:
+        reply = pb_grpc.GraspServiceStub(channel).Evaluate(
+            pb.EvaluateRequest(
+                points=cloud.astype("<f4").tobytes(),
+                frame_id="camera_optical",
+                model=pb.ModelRef(name=LVM_NAME, version="2"),
+                scene=pb.Scene(
+                    support_plane=pb.SupportPlane(point=point, normal=normal), use_cloud=False
+                ),
+                grasps=[
+                    pb.GraspIn(
+                        matrix=[v for row in g["palm_pose"]["matrix"] for v in row],
+                        joint_positions=g["joint_positions"],
+                    )
+                    for g in inputs
+                ],
+            )
+        )
+    assert len(reply.results) == len(inputs)
+    assert not any(r.HasField("closing") for r in reply.results)
+
+
+def test_the_sdk_parses_evaluates_closing_check(closing_server, view, generated):
+    from ffhflow_client import GraspClient, GraspInput, GrpcGraspClient, Scene
+    from ffhflow_client.types import ClosingCheck
+
+    cloud, point, normal = view
+    grasps = generated["grasps"][::-1]
+    inputs = GraspInput.from_arrays(
+        [g["palm_pose"]["matrix"] for g in grasps], [g["joint_positions"] for g in grasps]
+    )
+    options = {
+        "model": LVM_NAME,
+        "model_version": "2",
+        "scene": Scene(support_plane=(point, normal)),
+    }
+    with GraspClient(closing_server.http_url) as rest:
+        over_rest = rest.evaluate(cloud, inputs, frame_id="camera_optical", **options)
+        plain = rest.evaluate(
+            cloud, inputs[:5], frame_id="camera_optical", model=LVM_NAME, model_version="2"
+        )
+    assert closing_server.grpc_target is not None
+    with GrpcGraspClient(closing_server.grpc_target) as client:
+        over_grpc = client.evaluate(cloud, inputs, frame_id="camera_optical", **options)
+    assert all(r.closing is None for r in plain.results)
+    assert len(over_rest.results) == len(over_grpc.results) == len(grasps)
+    for a, b, g in zip(over_rest.results, over_grpc.results, grasps, strict=True):
+        assert isinstance(a.closing, ClosingCheck) and isinstance(b.closing, ClosingCheck)
+        assert a.closing == b.closing  # NaN never reaches it: unknown heights are None
+        wire = g["closing"]
+        assert a.closing.fingers == tuple(wire["fingers"])
+        assert (a.closing.checked, a.closing.preferred) == (wire["checked"], wire["preferred"])
+        if wire["grasp_centre_above_top_m"] is None:
+            assert a.closing.grasp_centre_above_top_m is None
+        else:
+            assert a.closing.grasp_centre_above_top_m == pytest.approx(
+                wire["grasp_centre_above_top_m"]
+            )
+    assert over_rest.to_dict()["results"][0]["closing"] is not None

@@ -178,7 +178,7 @@ def _collision(message: pb.Grasp | pb.EvaluatedGrasp) -> dict[str, Any] | None:
     }
 
 
-def _closing(message: pb.Grasp) -> dict[str, Any] | None:
+def _closing(message: pb.Grasp | pb.EvaluatedGrasp) -> dict[str, Any] | None:
     if not message.HasField("closing"):
         return None
     c = message.closing
@@ -262,6 +262,7 @@ def evaluate_dict(reply: pb.EvaluateResponse) -> dict[str, Any]:
                     "grasp_log_likelihood": r.grasp_log_likelihood,
                 },
                 "collision": _collision(r),
+                "closing": _closing(r),
             }
             for r in reply.results
         ],

@@ -526,7 +526,7 @@ class GraspClient:
         frame_id: str,
         **options: Unpack[EvaluateOptions],
     ) -> EvaluateResult:
-        """Scores and collision flags of supplied grasps (request order)."""
+        """Scores, collision flags and closing checks of supplied grasps (request order)."""
         return self._send(self._core.prepare_evaluate(points, grasps, frame_id, options))
 
     def submit_validation(

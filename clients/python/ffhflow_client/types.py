@@ -168,7 +168,8 @@ class Collision:
 @dataclass(frozen=True)
 class ClosingCheck:
     """The server's closing check of one grasp: its fingers swept closed against the cloud
-    you sent. Preferred grasps are returned ahead of the others."""
+    you sent. ``generate`` returns preferred grasps ahead of the others; ``evaluate`` keeps
+    your order."""
 
     checked: bool
     """False for a grasp in collision (not checked)."""
@@ -178,7 +179,7 @@ class ClosingCheck:
     """[m] the grasp centre's height above the highest observed point, along the support
     plane's normal (negative = below); None without a plane or when not checked."""
     preferred: bool
-    """Passed the model's rule, so ranked ahead of the grasps that did not."""
+    """Passed the model's rule (so ``generate`` ranks it ahead of the grasps that did not)."""
 
 
 @dataclass(frozen=True)
@@ -310,6 +311,10 @@ class EvaluatedGrasp:
     evaluator_success_prob: float | None
     grasp_log_likelihood: float | None
     collision: Collision | None = None
+    """None when the request had no ``scene``."""
+    closing: ClosingCheck | None = None
+    """None when the model has no closing check, the request had no ``scene`` or the scene
+    leaves out the cloud (reported only: results stay in your order)."""
 
 
 @dataclass(frozen=True)
@@ -595,6 +600,7 @@ def parse_evaluate(data: Mapping[str, Any]) -> EvaluateResult:
                 evaluator_success_prob=_opt_float(r["scores"].get("evaluator_success_prob")),
                 grasp_log_likelihood=_opt_float(r["scores"].get("grasp_log_likelihood")),
                 collision=_collision(r.get("collision")),
+                closing=_closing(r.get("closing")),
             )
             for r in data["results"]
         ),

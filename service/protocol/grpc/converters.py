@@ -307,6 +307,8 @@ def evaluate_to_proto(
         )
         if result.collision is not None:
             item.collision.CopyFrom(_collision(result.collision, i))
+        if result.closing is not None:
+            item.closing.CopyFrom(_closing(result.closing, i))
         results.append(item)
     return pb.EvaluateResponse(
         request_id=request_id,

@@ -384,6 +384,7 @@ def encode_evaluate(
                     "grasp_log_likelihood": _finite_or_none(result.grasp_log_likelihood[i]),
                 },
                 "collision": _collision(collision, i, links),
+                "closing": _closing(result.closing, i),
             }
         )
     return EvaluateGraspsResponse.model_validate(

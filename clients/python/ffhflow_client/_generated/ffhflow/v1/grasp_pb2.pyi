@@ -284,16 +284,18 @@ class EvaluateRequest(_message.Message):
     def __init__(self, request_id: _Optional[str] = ..., points: _Optional[bytes] = ..., frame_id: _Optional[str] = ..., grasps: _Optional[_Iterable[_Union[GraspIn, _Mapping]]] = ..., scene: _Optional[_Union[Scene, _Mapping]] = ..., model: _Optional[_Union[ModelRef, _Mapping]] = ...) -> None: ...
 
 class EvaluatedGrasp(_message.Message):
-    __slots__ = ("index", "evaluator_success_prob", "grasp_log_likelihood", "collision")
+    __slots__ = ("index", "evaluator_success_prob", "grasp_log_likelihood", "collision", "closing")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     EVALUATOR_SUCCESS_PROB_FIELD_NUMBER: _ClassVar[int]
     GRASP_LOG_LIKELIHOOD_FIELD_NUMBER: _ClassVar[int]
     COLLISION_FIELD_NUMBER: _ClassVar[int]
+    CLOSING_FIELD_NUMBER: _ClassVar[int]
     index: int
     evaluator_success_prob: float
     grasp_log_likelihood: float
     collision: Collision
-    def __init__(self, index: _Optional[int] = ..., evaluator_success_prob: _Optional[float] = ..., grasp_log_likelihood: _Optional[float] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ...) -> None: ...
+    closing: ClosingCheck
+    def __init__(self, index: _Optional[int] = ..., evaluator_success_prob: _Optional[float] = ..., grasp_log_likelihood: _Optional[float] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ..., closing: _Optional[_Union[ClosingCheck, _Mapping]] = ...) -> None: ...
 
 class EvaluateResponse(_message.Message):
     __slots__ = ("request_id", "model", "frame_id", "object", "timings_ms", "results")

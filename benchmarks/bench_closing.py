@@ -1,14 +1,17 @@
-"""Benchmark: what the closing check costs, lvm/7 (without) against lvm/8 (with) in one run.
+"""Benchmark: what the closing check and the view ranker cost, lvm/7 (neither) against lvm/8
+(the check) and lvm/9 (the check and the ranker) in one run.
 
-Both versions of the bundled store (the same graphs; lvm/8 adds ``ranking.closing``) serve
+The versions of the bundled store (the same generator graphs; lvm/8 adds ``ranking.closing``,
+lvm/9 also ``ranking.view_ranker`` and its graph) serve
 ``GraspPipeline.generate`` (100 samples, the table and the cloud as the scene) on the
 benchmark's own scenes (``eval-sim``'s: each YCB object of ``tests/testdata/ycb`` settled at
 a random yaw on the table, one rendered camera), alternating versions request by request with
 the same seeds, at the server's default ``top_k`` 20 and with ``collision_free_only``. Prints
-p50 / p99 of the collision and closing stages and of the whole call [ms], and how many of the
-returned grasps the check prefers, as a Markdown table with the machine it ran on.
+p50 / p99 of the collision, closing and view-ranking stages and of the whole call [ms], and
+how many of the returned grasps the check prefers, as a Markdown table with the machine it
+ran on.
 
-    python -m benchmarks.bench_closing [--scenes 2] [--repeats 5]
+    python -m benchmarks.bench_closing [--scenes 2] [--repeats 5] [--versions 7 8 9]
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from service.evaluation.runner import cpu_model
 from service.runtime.model_store import ModelStore
 from service.types import GenerateRequest
 
-VERSIONS = ("7", "8")
+VERSIONS = ("7", "8", "9")
 MODES = (False, True)
 
 
@@ -40,15 +43,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenes", type=int, default=2, help="scenes per YCB object")
     parser.add_argument("--repeats", type=int, default=5, help="requests per scene and row")
     parser.add_argument("--model-store", default="model_store")
+    parser.add_argument("--versions", nargs="+", default=list(VERSIONS))
     args = parser.parse_args(argv)
+    versions = tuple(args.versions)
 
     store = ModelStore(args.model_store, version_policy="all")
     store.load()
-    pipelines = {v: store.get("ffhflow-lvm", v)[1] for v in VERSIONS}
+    pipelines = {v: store.get("ffhflow-lvm", v)[1] for v in versions}
     scenes = ycb_scenes(args.scenes)
     rows = {
-        (v, m): {"collision": [], "closing": [], "total": [], "preferred": []}
-        for v in VERSIONS
+        (v, m): {"collision": [], "closing": [], "view_rank": [], "total": [], "preferred": []}
+        for v in versions
         for m in MODES
     }
     for number, trial in enumerate(scenes):
@@ -68,23 +73,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if result.closing is not None:
                         row["closing"].append(result.timings_ms["closing"])
                         row["preferred"].append(float(result.closing.passes.sum()))
+                    if "view_rank" in result.timings_ms:
+                        row["view_rank"].append(result.timings_ms["view_rank"])
                     row["total"].append(sum(result.timings_ms.values()))
     for trial in scenes:
         trial.close()
     print(
-        f"ffhflow-lvm/7 and /8, {len(scenes)} scenes (median "
+        f"ffhflow-lvm/{', /'.join(versions)}, {len(scenes)} scenes (median "
         f"{int(np.median([len(t.points_camera) for t in scenes]))} points), "
-        f"{len(rows['7', False]['total'])} requests per row; {cpu_model() or platform.machine()}, "
+        f"{len(rows[versions[0], False]['total'])} requests per row; "
+        f"{cpu_model() or platform.machine()}, "
         f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}\n"
     )
-    print("| version | collision_free_only | collision p50 / p99 [ms] | closing p50 / p99 [ms] "
-          "| total p50 / p99 [ms] | preferred among the 20 (mean) |")  # fmt: skip
-    print("|---|---|---|---|---|---|")
+    print(
+        "| version | collision_free_only | collision p50 / p99 [ms] | closing p50 / p99 [ms] "
+        "| view_rank p50 / p99 [ms] | total p50 / p99 [ms] | preferred among the 20 (mean) |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for (version, mode), row in rows.items():
         preferred = f"{np.mean(row['preferred']):.1f}" if row["preferred"] else "–"
         print(
             f"| {version} | {str(mode).lower()} | {_p(row['collision'])} | {_p(row['closing'])} "
-            f"| {_p(row['total'])} | {preferred} |"
+            f"| {_p(row['view_rank'])} | {_p(row['total'])} | {preferred} |"
         )
     return 0
 

@@ -29,7 +29,7 @@ import argparse
 import itertools
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing import Pool
 from pathlib import Path
 from typing import Any
@@ -42,8 +42,10 @@ from service.evaluation.objects import EvalObject, resolve_objects
 from service.evaluation.report import _sets
 from service.evaluation.runner import EvalSettings, load_results
 from service.evaluation.scene import build_scene, trial_seeds
+from service.geometry.grasps import GraspBatch
 from service.hand import FINGERS
 from service.pipeline.closing import ClosingRule, check_closing
+from service.pipeline.collision import CollisionScene
 from service.pipeline.pipeline import collision_scene
 
 MIN_FINGERS = (3, 4, 5)
@@ -54,11 +56,20 @@ def _key(grasp_ll: float, prior_ll: float) -> tuple[float, float]:
     return round(float(grasp_ll), 3), round(float(prior_ll), 3)
 
 
+Extra = Callable[[GraspBatch, CollisionScene], Mapping[str, Sequence[Any]]]
+"""More per-candidate features of a trial's collision-free candidates (in the order given)."""
+
+
 def trial_checks(
-    obj: EvalObject, records: Sequence[Mapping[str, Any]], method: str, settings: EvalSettings
+    obj: EvalObject,
+    records: Sequence[Mapping[str, Any]],
+    method: str,
+    settings: EvalSettings,
+    extra: Extra | None = None,
 ) -> list[dict[str, Any]]:
     """Per trial of one object: the run's labels, in the method's order, of the collision-free
-    candidates the regenerated ones matched, with their closing check (no rule applied)."""
+    candidates the regenerated ones matched, with their closing check (no rule applied) and
+    ``extra``'s features under their own names."""
     generator = load_method(method, "model_store")
     out = []
     for record in records:
@@ -102,21 +113,26 @@ def trial_checks(
             ClosingRule(0, reach_margin_m=None),
         )
         order = np.argsort(rank, kind="stable")  # the method's own order
+        more = {} if extra is None else extra(grasps, collision)
         out.append(
             {
+                **{name: [values[i] for i in order] for name, values in more.items()},
                 "set": record["set"],
                 "labels": [entry["sim"][str(rank[i])]["label"] for i in order],
                 "fingers": check.touching.sum(axis=1)[order].tolist(),
                 "above_top_m": check.above_top_m[order].tolist(),
                 "touching": check.touching[order].tolist(),
                 "evaluator": candidates.evaluator_prob[np.array(usable, dtype=int)][order].tolist(),
+                "grasp_ll": candidates.grasp_log_prob[np.array(usable, dtype=int)][order].tolist(),
                 "unmatched": sum(j is None for j in matched),
             }
         )
     return out
 
 
-def _object_job(job: tuple[EvalObject, list[Mapping[str, Any]], str, EvalSettings]) -> Any:
+def _object_job(
+    job: tuple[EvalObject, list[Mapping[str, Any]], str, EvalSettings, Extra | None],
+) -> Any:
     return trial_checks(*job)
 
 
@@ -137,9 +153,10 @@ def _object(recorded: Mapping[str, Any], objects_root: Path) -> EvalObject:
 
 
 def collect(
-    results: Path, method: str, workers: int, objects_root: Path
+    results: Path, method: str, workers: int, objects_root: Path, extra: Extra | None = None
 ) -> tuple[list[dict[str, Any]], list[str]]:
-    """Every ``ok`` trial of the run, checked, and the run's sets in report order."""
+    """Every ``ok`` trial of the run, checked, and the run's sets in report order
+    (``extra``: a module-level function, it goes to the worker processes)."""
     run = load_results(results)
     fields = EvalSettings.model_fields
     settings = EvalSettings(**{k: v for k, v in run["settings"].items() if k in fields})
@@ -148,7 +165,7 @@ def collect(
         if record.get("status") == "ok" and method in record.get("methods", {}):
             by_object.setdefault(record["object"], []).append(record)
     objects = [_object(o, objects_root) for o in run["objects"]]
-    jobs = [(o, by_object[o.id], method, settings) for o in objects if o.id in by_object]
+    jobs = [(o, by_object[o.id], method, settings, extra) for o in objects if o.id in by_object]
     with Pool(workers) as pool:
         trials = [t for chunk in pool.imap(_object_job, jobs) for t in chunk]
     # a trial without a view counts as a failure, as in the report

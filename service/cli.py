@@ -20,6 +20,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "train a model (lvm, cnf, cvae, evaluator) on a dataset",
     ),
     "export": ("service.training.export_cli", "export a checkpoint to ONNX + manifest"),
+    "view-ranker": (
+        "service.training.view_ranker_cli",
+        "fit the view ranker on labelled train views and add it to a model version",
+    ),
     "hand": ("service.hand.cli", "the DLR-HIT II hand model (URDF export, joint tables)"),
     "render": ("service.geometry.render_cli", "render partial point clouds of an object"),
     "sim-worker": ("service.sim.worker_cli", "run the PyBullet sim worker on the job queue"),

@@ -115,12 +115,17 @@ class GraspScores:
         view_certainty: Min-max normalised ``grasp_log_likelihood`` over the request's
             samples, in [0, 1].
         score: epsilon * evaluator_success_prob + (1 - epsilon) * view_certainty.
+        view_rank: The view ranker's score (``service.pipeline.view_ranking``; the order of
+            the collision-free grasps when the model has one); NaN for a grasp in collision;
+            None when the model has no view ranker or the request none of its inputs (a
+            scene with the cloud).
     """
 
     evaluator_success_prob: Float64Array
     grasp_log_likelihood: Float64Array
     view_certainty: Float64Array
     score: Float64Array
+    view_rank: Float64Array | None = None
 
 
 @dataclass(frozen=True)
@@ -241,6 +246,10 @@ class ModelInfo:
     model has no closing check."""
     closing_reach_margin_m: float | None = None
     """[m] its reach margin; None: no reach test (or no closing check)."""
+    view_ranker: bool = False
+    """Whether the version has a view ranker (manifest ``ranking.view_ranker``): it serves
+    the collision-free grasps in the ranker's order and reports each one's score
+    (``GraspScores.view_rank``)."""
 
 
 @dataclass(frozen=True)

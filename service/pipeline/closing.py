@@ -189,6 +189,8 @@ class ClosingCheck:
             checked or without a plane.
         passes: (K,) bool, checked and meeting the rule.
         rule: The rule applied.
+        closure_rad: (K, 5) float [rad], each finger's flexion at first contact
+            (:class:`ClosingContacts`); ``inf`` where it touches nothing or is not checked.
     """
 
     checked: BoolArray = field(repr=False)
@@ -196,6 +198,7 @@ class ClosingCheck:
     above_top_m: Float64Array = field(repr=False)
     passes: BoolArray = field(repr=False)
     rule: ClosingRule
+    closure_rad: Float64Array = field(repr=False)
 
     def take(self, positions: np.ndarray) -> ClosingCheck:
         """The check of the grasps at ``positions``, in that order."""
@@ -205,6 +208,7 @@ class ClosingCheck:
             above_top_m=self.above_top_m[positions],
             passes=self.passes[positions],
             rule=self.rule,
+            closure_rad=self.closure_rad[positions],
         )
 
     def finger_names(self, i: int) -> tuple[str, ...]:
@@ -239,22 +243,28 @@ def check_closing(
     checked = ~np.asarray(in_collision, dtype=bool)
     if scene.cloud is None:
         checked = np.zeros(count, dtype=bool)
-    touching = np.zeros((count, len(FINGERS)), dtype=bool)
+    closure = np.full((count, len(FINGERS)), np.inf)
     above = np.full(count, np.nan)
     free = np.flatnonzero(checked)
     if len(free):
-        touching[free] = closing_contacts(palm_poses[free], joints15[free], scene).touching
+        closure[free] = closing_contacts(palm_poses[free], joints15[free], scene).closure_rad
         if scene.plane is not None and scene.cloud is not None:
             up = scene.plane.normal
             top = float(np.max(scene.cloud @ up))
             centres = grasp_centres(palm_poses[free, :3, :3], palm_poses[free, :3, 3])
             above[free] = centres @ up - top
+    touching: BoolArray = np.isfinite(closure)
     passes = checked & (touching.sum(axis=1) >= rule.min_fingers)
     if rule.reach_margin_m is not None:
         # without a plane ``above`` is NaN: the reach test is skipped, not failed
         passes &= ~(above > rule.reach_margin_m)
     return ClosingCheck(
-        checked=checked, touching=touching, above_top_m=above, passes=passes, rule=rule
+        checked=checked,
+        touching=touching,
+        above_top_m=above,
+        passes=passes,
+        rule=rule,
+        closure_rad=closure,
     )
 
 

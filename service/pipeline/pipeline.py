@@ -23,7 +23,12 @@ Stages (engineering guide 1; each a small function in its own module, timed here
    **closing** (when the manifest has ``ranking.closing`` and the scene uses the cloud):
    the collision-free grasps whose fingers close onto the cloud with enough fingers, and
    that reach down far enough, move ahead of the others (:mod:`.closing`), the score order
-   kept within each group;
+   kept within each group; **view_rank** (when the manifest also has ``ranking.view_ranker``
+   and the scene uses the cloud): every sample is collision-checked and closing-checked, the
+   collision-free ones are served in the learned view ranker's order (:mod:`.view_ranking`),
+   ahead of those in collision, and the first ``top_k`` are kept (with
+   ``collision_free_only`` the first ``top_k`` free ones); the contacts are listed for the
+   kept grasps only;
 9. **transform**: centroid frame -> request frame -> optional target frame.
 
 The cVAE baseline (FFHNet, ``kind == "cvae"``) runs the same stages with its decoder in place
@@ -72,6 +77,7 @@ from service.pipeline.collision import (
     check_hand_collisions,
 )
 from service.pipeline.encoding import EncodedCloud, GraphRunner, cloud_feature, encode_cloud
+from service.pipeline.view_ranking import FEATURE_NAMES, check_view_features, ranked_order
 from service.typed import Float32Array, Float64Array, IntArray
 from service.types import (
     CollisionFlags,
@@ -393,6 +399,13 @@ class GraspPipeline:
             if closing is None
             else ClosingRule(closing.min_fingers, reach_margin_m=closing.reach_margin_m)
         )
+        self.view_ranker = manifest.ranking.view_ranker
+        if self.view_ranker is not None and tuple(self.view_ranker.features) != FEATURE_NAMES:
+            raise InvalidInput(
+                "ranking.view_ranker.features: the ranker was fitted on other features than "
+                f"this server computes ({len(FEATURE_NAMES)} in service.pipeline.view_ranking)",
+                field="ranking.view_ranker.features",
+            )
         block = manifest.uncertainty
         self.object_calibration: uncertainty.Calibration | None = None
         self.view_calibration: uncertainty.Calibration | None = None
@@ -554,30 +567,55 @@ class GraspPipeline:
         samples = self._sample(valid, cloud, feature, timer)
         grasps = samples.grasps
         probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, grasps))
+        ranks_views = self._ranks_views(valid)
         with timer.stage("rank"):
             epsilon = self._usable_epsilon(valid.epsilon)
-            # The best free grasps may lie anywhere in the ranking: filtering needs all of it.
+            # The best free grasps may lie anywhere in the ranking: filtering needs all of it,
+            # and so does the view ranker, which orders every collision-free sample.
             ranked = ranking.rank(
                 np.nan_to_num(probability, nan=0.0),
                 np.nan_to_num(samples.grasp_log_prob, nan=0.0),
                 epsilon=epsilon,
-                k=len(grasps) if valid.collision_free_only else valid.top_k,
+                k=len(grasps) if valid.collision_free_only or ranks_views else valid.top_k,
             )
             if not self.has_likelihood:
                 ranked = ranking.without_likelihood(ranked)
             obj = self._object(samples.object_log_prob)
             order = ranked.order
             best = grasps[order].transformed(cloud.T_request_centroid, frame_id=valid.request_frame)
-        collision = closing = None
+        collision = closing = view_rank = None
         if valid.scene is not None:
             with timer.stage("collision"):
                 scene = collision_scene(
                     valid.scene, valid.points, cloud_radius=self.settings.cloud_radius
                 )
-                order, best, collision = self._collide(valid, scene, order, best)
+                if ranks_views:  # verdicts of every sample; contacts once the top_k are known
+                    collision = check_collisions(best, scene, report_links=False)
+                else:
+                    order, best, collision = self._collide(valid, scene, order, best)
             if self.closing_rule is not None and scene.cloud is not None:
                 with timer.stage("closing"):
                     order, best, collision, closing = self._closing(scene, order, best, collision)
+            if ranks_views:
+                assert closing is not None
+                with timer.stage("view_rank"):
+                    order, best, collision, closing, view_rank = self._view_rank(
+                        scene, order, best, collision, closing, probability, ranked
+                    )
+                    keep = (
+                        first_free(collision, valid.top_k)
+                        if valid.collision_free_only
+                        else np.arange(min(valid.top_k, len(best)))
+                    )
+                    order, best, closing, view_rank = (
+                        order[keep], best[keep], closing.take(keep), view_rank[keep]
+                    )  # fmt: skip
+                with timer.stage("collision"):
+                    collision = (
+                        take_flags(collision, keep)
+                        if valid.collision_free_only  # free: no contact to report
+                        else check_collisions(best, scene)
+                    )
         with timer.stage("transform"):
             target = np.eye(4) if valid.target is None else valid.target
             out = best.transformed(target, frame_id=valid.response_frame)
@@ -586,6 +624,7 @@ class GraspPipeline:
             grasp_log_likelihood=ranked.grasp_log_prob[order],
             view_certainty=ranked.view_certainty[order],
             score=ranked.score[order],
+            view_rank=view_rank,
         )
         return GenerateResult(
             model=self.name,
@@ -597,6 +636,16 @@ class GraspPipeline:
             object=obj,
             closing=closing,
             timings_ms=timer.ms,
+        )
+
+    def _ranks_views(self, valid: _Generate) -> bool:
+        """The view ranker orders this request: the model has one (and with it a closing
+        check) and the request's scene uses its cloud."""
+        return (
+            self.view_ranker is not None
+            and self.closing_rule is not None
+            and valid.scene is not None
+            and valid.scene.use_cloud
         )
 
     def _collide(
@@ -633,6 +682,33 @@ class GraspPipeline:
             take_flags(flags, preferred),
             check.take(preferred),
         )
+
+    def _view_rank(
+        self,
+        scene: CollisionScene,
+        order: IntArray,
+        best: GraspBatch,
+        flags: CollisionFlags,
+        check: ClosingCheck,
+        probability: Float64Array,
+        ranked: ranking.Ranking,
+    ) -> tuple[IntArray, GraspBatch, CollisionFlags, ClosingCheck, Float64Array]:
+        """Everything reordered so that the checked grasps come in the view ranker's order,
+        ahead of the others, and each grasp's ranker score (NaN where not checked)."""
+        assert self.view_ranker is not None
+        score = np.full(len(best), math.nan)
+        if check.checked.any():
+            features = check_view_features(
+                check,
+                best.as_matrices(),
+                scene,
+                probability[order],
+                np.nan_to_num(ranked.grasp_log_prob[order], nan=0.0),
+            )
+            out = self.graphs.run(self.view_ranker.graph, {"features": features})["score"]
+            score[check.checked] = out.astype(np.float64)
+        new = ranked_order(check.checked, score[check.checked])
+        return order[new], best[new], take_flags(flags, new), check.take(new), score[new]
 
     # ------------------------------------------------------------------ evaluate
 

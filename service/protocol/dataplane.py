@@ -93,6 +93,8 @@ SCORE_DEFINITIONS: dict[str, str] = {
     "grasp_log_likelihood": "Grasp Flow log-density; higher = less view uncertainty",
     "view_certainty": "min-max of grasp_log_likelihood over the request's samples, [0, 1]",
     "score": "epsilon * evaluator_success_prob + (1 - epsilon) * view_certainty; ranks grasps",
+    "view_rank": "view ranker score; higher = served first among the collision-free grasps; "
+    "null without a view ranker",
 }
 """What each score means (all higher-is-better), reported with every model."""
 

@@ -214,6 +214,12 @@ class Scores(BaseModel):
         description="Min-max of the log-likelihood, [0, 1]; null when there is none (cVAE)."
     )
     score: float = Field(description="eps * success_prob + (1 - eps) * view_certainty.")
+    view_rank: float | None = Field(
+        description="The view ranker's score (manifest ranking.view_ranker): the checked "
+        "(collision-free) grasps are served in decreasing view_rank, ahead of the others; "
+        "null for a grasp in collision, for a model without a view ranker and when the "
+        "request has no scene using the cloud.",
+    )
 
 
 class Contact(BaseModel):
@@ -250,7 +256,8 @@ class GraspOut(BaseModel):
 
     id: str = Field(description="Unique within the response.")
     rank: int = Field(
-        description="1 = best: by scores.score, closing-check-preferred grasps first."
+        description="1 = best: by scores.score, closing-check-preferred grasps first; with a "
+        "view ranker the checked grasps first, by scores.view_rank."
     )
     palm_pose: PalmPose
     joint_names: list[str]
@@ -471,6 +478,11 @@ class ModelOut(BaseModel):
     sampling: SamplingOut = SamplingOut()
     closing: ClosingRuleOut | None = Field(
         default=None, description="The closing check of the served order; null: none."
+    )
+    view_ranker: bool = Field(
+        default=False,
+        description="Has a view ranker (ranking.view_ranker): generate serves the checked "
+        "grasps in its order and reports scores.view_rank.",
     )
 
 

@@ -175,14 +175,31 @@ class ClosingEntry(_Block):
     reach_margin_m: float | None = Field(default=0.01, ge=-0.1, le=0.1)
 
 
+class ViewRankerEntry(_Block):
+    """The learned order of a view's collision-free grasps (``service.pipeline.view_ranking``):
+    the graph that scores them, the feature names in its input's column order, and how it
+    was fitted (``service.training.view_ranker``)."""
+
+    graph: str
+    features: tuple[str, ...]
+    hidden: int = Field(ge=0)
+    l2: float = Field(ge=0.0)
+    steps: int = Field(ge=1)
+    lr: float = Field(gt=0.0)
+    seed: int
+    training: dict[str, Any] = Field(default_factory=dict)
+
+
 class RankingEntry(_Block):
     """score = epsilon * evaluator + (1 - epsilon) * minmax(log p(g | z)); with ``closing``
     the grasps that pass the closing check are served ahead of the others (absent from
-    older manifests: the score order alone)."""
+    older manifests: the score order alone); with ``view_ranker`` (which needs ``closing``)
+    the checked grasps are served in the view ranker's order instead."""
 
     epsilon: float = Field(ge=0.0, le=1.0)
     placeholder: bool = False
     closing: ClosingEntry | None = None
+    view_ranker: ViewRankerEntry | None = None
 
 
 class SamplingEntry(_Block):
@@ -312,6 +329,18 @@ class ModelManifest(_Block):
                 (ga, ta), (gb, tb) = a.split("."), b.split(".")
                 if self.graphs[ga].width(ta) != self.graphs[gb].width(tb):
                     raise ValueError(f"graphs.{a}: width differs from graphs.{b}")
+        ranker = self.ranking.view_ranker
+        if ranker is not None:
+            if self.ranking.closing is None:
+                raise ValueError(
+                    "ranking.view_ranker: needs ranking.closing (it reads its verdict)"
+                )
+            if ranker.graph not in self.graphs:
+                raise ValueError(f"ranking.view_ranker.graph: no graph {ranker.graph!r}")
+            if self.graphs[ranker.graph].width("features") != len(ranker.features):
+                raise ValueError(
+                    "ranking.view_ranker.features: their number differs from the graph's width"
+                )
         if "evaluator" in self.graphs:
             evaluator = self.graphs["evaluator"]
             if evaluator.width("bps") != self.bps.num_points:

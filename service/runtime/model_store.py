@@ -313,6 +313,7 @@ class ModelStore:
             grasp_temperature=manifest.sampling.grasp_temperature,
             closing_min_fingers=None if closing is None else closing.min_fingers,
             closing_reach_margin_m=None if closing is None else closing.reach_margin_m,
+            view_ranker=manifest.ranking.view_ranker is not None,
         )
 
     def default_name(self) -> str | None:

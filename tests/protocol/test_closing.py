@@ -123,12 +123,12 @@ def test_the_sdk_parses_the_closing_check(closing_server, view):
     options = {"seed": 7, "num_samples": 120, "top_k": 120, "scene": scene}
     with GraspClient(closing_server.http_url) as rest:
         over_rest = rest.generate(
-            cloud, frame_id="camera_optical", model=LVM_NAME, version="2", **options
+            cloud, frame_id="camera_optical", model=LVM_NAME, model_version="2", **options
         )
     assert closing_server.grpc_target is not None
     with GrpcGraspClient(closing_server.grpc_target) as client:
         over_grpc = client.generate(
-            cloud, frame_id="camera_optical", model=LVM_NAME, version="2", **options
+            cloud, frame_id="camera_optical", model=LVM_NAME, model_version="2", **options
         )
     for a, b in zip(over_rest.grasps, over_grpc.grasps, strict=True):
         assert a.closing is not None and b.closing is not None

@@ -280,7 +280,9 @@ def test_models(http: httpx.Client) -> None:
         "grasp_log_likelihood",
         "view_certainty",
         "score",
+        "view_rank",
     }
+    assert detail["view_ranker"] is False
     assert http.get(f"/v1/models/{MODEL}/versions/1").status_code == 200
     assert_error(http.get("/v1/models/nope"), 404, "model_not_found")
     assert_error(http.get(f"/v1/models/{MODEL}/versions/9"), 404, "model_not_found")

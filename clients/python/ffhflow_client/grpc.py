@@ -223,6 +223,7 @@ def generate_dict(reply: pb.GenerateResponse) -> dict[str, Any]:
                     "grasp_log_likelihood": g.scores.grasp_log_likelihood,
                     "view_certainty": g.scores.view_certainty,
                     "score": g.scores.score,
+                    "view_rank": g.scores.view_rank if g.scores.HasField("view_rank") else None,
                 },
                 "collision": _collision(g),
                 "closing": _closing(g),

@@ -146,6 +146,11 @@ class GraspScores:
     a likelihood."""
     score: float
     """epsilon * evaluator_success_prob + (1 - epsilon) * view_certainty, [0, 1]."""
+    view_rank: float | None = None
+    """The server's view ranker score: ``generate`` serves the collision-free (checked)
+    grasps in decreasing ``view_rank``, ahead of the others; None for a grasp in collision,
+    for a model without a view ranker (``ModelInfo.view_ranker``) or without a scene that
+    uses the cloud."""
 
 
 @dataclass(frozen=True)
@@ -185,7 +190,8 @@ class ClosingCheck:
 @dataclass(frozen=True)
 class Grasp:
     """One returned grasp, in rank order (``rank`` 1 = best: by ``scores.score``, grasps the
-    closing check prefers first)."""
+    closing check prefers first; with a view ranker the checked grasps first, by
+    ``scores.view_rank``)."""
 
     id: str
     rank: int
@@ -421,6 +427,9 @@ class ModelInfo:
     error: str | None = None
     versions: tuple[str, ...] = ()
     calibration: Calibration | None = None
+    view_ranker: bool = False
+    """The version has a view ranker: ``generate`` orders the checked grasps by it and
+    reports ``GraspScores.view_rank`` (False from servers that do not say)."""
 
     def to_dict(self) -> dict[str, Any]:
         return cast(dict[str, Any], _jsonable(dataclasses.asdict(self)))
@@ -555,6 +564,7 @@ def _grasp(data: Mapping[str, Any], default_names: tuple[str, ...]) -> Grasp:
             grasp_log_likelihood=_opt_float(scores.get("grasp_log_likelihood")),
             view_certainty=_opt_float(scores.get("view_certainty")),
             score=float(scores["score"]),
+            view_rank=_opt_float(scores.get("view_rank")),
         ),
         collision=_collision(data.get("collision")),
         joint_positions_20=_opt_floats(data.get("joint_positions_20")),
@@ -667,4 +677,5 @@ def parse_model(data: Mapping[str, Any]) -> ModelInfo:
         error=data.get("error") or None,
         versions=tuple(str(v) for v in data.get("versions", ())),
         calibration=_calibration(data),
+        view_ranker=bool(data.get("view_ranker", False)),
     )

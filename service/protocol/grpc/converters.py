@@ -16,6 +16,7 @@ repository root with::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any
@@ -253,6 +254,8 @@ def generate_to_proto(
     scores = result.scores
     grasps = []
     for i, grasp_id in enumerate(view.ids):
+        # unset: no view ranker, nothing to rank (no scene with the cloud) or not checked
+        view_rank = math.nan if scores.view_rank is None else float(scores.view_rank[i])
         grasp = pb.Grasp(
             id=grasp_id,
             rank=i + 1,
@@ -269,6 +272,7 @@ def generate_to_proto(
                 grasp_log_likelihood=float(scores.grasp_log_likelihood[i]),
                 view_certainty=float(scores.view_certainty[i]),
                 score=float(scores.score[i]),
+                view_rank=view_rank if math.isfinite(view_rank) else None,
             ),
         )
         if result.collision is not None:
@@ -368,4 +372,5 @@ def model_to_proto(info: ModelInfo, limits: Limits) -> pb.ModelInfo:
         scores=dict(SCORE_DEFINITIONS),
         limits=pb.Limits(**asdict(limits)),
         error=info.error or "",
+        view_ranker=info.view_ranker,
     )

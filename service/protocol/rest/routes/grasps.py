@@ -341,6 +341,11 @@ def encode_generate(
                     "grasp_log_likelihood": _finite_or_none(scores.grasp_log_likelihood[i]),
                     "view_certainty": _finite_or_none(scores.view_certainty[i]),
                     "score": float(scores.score[i]),
+                    # null: no view ranker, nothing to rank (no scene with the cloud) or in
+                    # collision (not checked)
+                    "view_rank": None
+                    if scores.view_rank is None
+                    else _finite_or_none(scores.view_rank[i]),
                 },
                 "collision": _collision(collision, i, view.links[i] if view.links else ()),
                 "closing": _closing(result.closing, i),

@@ -46,6 +46,7 @@ def encode_model(dataplane: DataPlane, info: ModelInfo) -> dict[str, object]:
             "min_fingers": info.closing_min_fingers,
             "reach_margin_m": info.closing_reach_margin_m,
         },
+        "view_ranker": info.view_ranker,
     }
 
 

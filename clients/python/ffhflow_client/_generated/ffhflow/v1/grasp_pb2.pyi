@@ -133,16 +133,18 @@ class PalmPose(_message.Message):
     def __init__(self, position: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., matrix: _Optional[_Iterable[float]] = ..., frame_id: _Optional[str] = ...) -> None: ...
 
 class Scores(_message.Message):
-    __slots__ = ("evaluator_success_prob", "grasp_log_likelihood", "view_certainty", "score")
+    __slots__ = ("evaluator_success_prob", "grasp_log_likelihood", "view_certainty", "score", "view_rank")
     EVALUATOR_SUCCESS_PROB_FIELD_NUMBER: _ClassVar[int]
     GRASP_LOG_LIKELIHOOD_FIELD_NUMBER: _ClassVar[int]
     VIEW_CERTAINTY_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
+    VIEW_RANK_FIELD_NUMBER: _ClassVar[int]
     evaluator_success_prob: float
     grasp_log_likelihood: float
     view_certainty: float
     score: float
-    def __init__(self, evaluator_success_prob: _Optional[float] = ..., grasp_log_likelihood: _Optional[float] = ..., view_certainty: _Optional[float] = ..., score: _Optional[float] = ...) -> None: ...
+    view_rank: float
+    def __init__(self, evaluator_success_prob: _Optional[float] = ..., grasp_log_likelihood: _Optional[float] = ..., view_certainty: _Optional[float] = ..., score: _Optional[float] = ..., view_rank: _Optional[float] = ...) -> None: ...
 
 class Contact(_message.Message):
     __slots__ = ("link", "other")
@@ -411,7 +413,7 @@ class Limits(_message.Message):
     def __init__(self, max_points: _Optional[int] = ..., max_samples: _Optional[int] = ..., default_num_samples: _Optional[int] = ..., default_top_k: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_grasps_evaluate: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "kind", "ready", "hand", "grasp_frame", "joint_names", "joint_names_20", "epsilon", "max_samples", "input_frame", "scores", "limits", "error")
+    __slots__ = ("name", "version", "kind", "ready", "hand", "grasp_frame", "joint_names", "joint_names_20", "epsilon", "max_samples", "input_frame", "scores", "limits", "error", "view_ranker")
     class ScoresEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -433,6 +435,7 @@ class ModelInfo(_message.Message):
     SCORES_FIELD_NUMBER: _ClassVar[int]
     LIMITS_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
+    VIEW_RANKER_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     kind: str
@@ -447,7 +450,8 @@ class ModelInfo(_message.Message):
     scores: _containers.ScalarMap[str, str]
     limits: Limits
     error: str
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., ready: _Optional[bool] = ..., hand: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ..., epsilon: _Optional[float] = ..., max_samples: _Optional[int] = ..., input_frame: _Optional[str] = ..., scores: _Optional[_Mapping[str, str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., error: _Optional[str] = ...) -> None: ...
+    view_ranker: bool
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., ready: _Optional[bool] = ..., hand: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ..., epsilon: _Optional[float] = ..., max_samples: _Optional[int] = ..., input_frame: _Optional[str] = ..., scores: _Optional[_Mapping[str, str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., error: _Optional[str] = ..., view_ranker: _Optional[bool] = ...) -> None: ...
 
 class ListModelsResponse(_message.Message):
     __slots__ = ("models",)

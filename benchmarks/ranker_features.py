@@ -1,0 +1,72 @@
+"""Geometric features of every collision-free candidate of label-free runs, for a learned ranker.
+
+Everything here is computable at serving time from the request alone (the cloud, the support
+plane, the grasp): the closing check's per-finger closure angles (:mod:`service.pipeline.closing`),
+the grasp centre's height above the observed top, how much of the observed cloud lies inside
+the hand's grasp region (in ``palm_link``), and the approach direction relative to the table
+and to the camera. ``ranker_fit.py`` fits rankers on the train scenes and scores them on the
+benchmark's sets. Run (about 6 min for 750 + 640 scenes):
+
+    python -m benchmarks.ranker_features results/eval_v7_train150_label_free_t5.json.gz \\
+        results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7 --save data/features.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from benchmarks.closing_rule import collect
+from service.geometry.bps import sha256_file
+from service.geometry.grasps import GraspBatch
+from service.pipeline.closing import closing_contacts
+from service.pipeline.collision import CollisionScene
+from service.pipeline.view_ranking import GEOMETRY_FEATURES, geometry_features
+
+
+def geometry(grasps: GraspBatch, scene: CollisionScene) -> Mapping[str, Sequence[Any]]:
+    """(K, 21) :data:`~service.pipeline.view_ranking.GEOMETRY_FEATURES` of K grasps, one list
+    per grasp (the served code: :func:`~service.pipeline.view_ranking.geometry_features`)."""
+    if scene.cloud is None or len(grasps) == 0:
+        return {"features": []}
+    palms = grasps.as_matrices()
+    closure = closing_contacts(palms, grasps.joints, scene).closure_rad
+    return {"features": geometry_features(palms, closure, scene).tolist()}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", type=Path, nargs="+", help="label-free runs of --method")
+    parser.add_argument("--method", required=True)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    parser.add_argument("--save", type=Path, required=True)
+    args = parser.parse_args(argv)
+    by_set: dict[str, list[dict[str, Any]]] = {}
+    sets: list[str] = []
+    for path in args.results:
+        trials, run_sets = collect(path, args.method, args.workers, args.objects_root, geometry)
+        for trial in trials:
+            by_set.setdefault(trial["set"], []).append(trial)
+        sets += [s for s in run_sets if s not in sets]
+    sources = [{"path": str(p), "sha256": sha256_file(p)} for p in args.results]
+    args.save.write_text(
+        json.dumps(
+            {
+                "method": args.method,
+                "sources": sources,
+                "sets": sets,
+                "feature_names": GEOMETRY_FEATURES,
+                "trials": by_set,
+            }
+        )
+    )
+    print(f"{sum(len(t) for t in by_set.values())} trials -> {args.save}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

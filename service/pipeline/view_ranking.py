@@ -1,0 +1,185 @@
+"""View ranking: a learned order of the collision-free grasps of one view.
+
+The evaluator scores a grasp from the cloud's BPS code and the palm pose; it does not see
+how the fingers would close on the observed points, and among the samples of one view it
+finds the lifting ones poorly (``docs/evaluation.md``, "Is it the ranking?"). The view ranker
+is a small network (an exported graph, ``view_ranker``) over per-grasp features that are
+all computed from the request itself:
+
+- the closing check's closure angle and contact of each finger, and the grasp centre's
+  height above the observed top (:mod:`service.pipeline.closing`);
+- how much of the observed cloud lies in the region the closing fingers sweep, and where
+  (in ``palm_link``);
+- the approach direction against the support plane's normal and the viewing ray, the finger
+  direction against the normal, the grasp centre's horizontal offset from the cloud's
+  centroid and its height within the cloud's height range;
+- the evaluator's logit, and the evaluator logit and Grasp Flow log-density as z-scores
+  over the view's checked grasps (a view-relative rank signal), and the closing rule's
+  verdict.
+
+It was fitted on labelled samples of *train* objects only (``service.training.view_ranker``)
+with a within-view softmax loss: what counts is which grasp of a view comes first. The
+checked grasps are served in its order, ahead of the others (which are in collision).
+
+Frames: the grasps, the cloud and the support plane in one frame (the request frame); the
+camera at its origin (the request's points are in the camera optical frame).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.hand.kinematics import APPROACH_AXIS
+from service.pipeline.closing import GRASP_CENTRE_PALM, ClosingCheck, grasp_centres
+from service.pipeline.collision import CollisionScene
+from service.typed import Float32Array, Float64Array
+
+VIEW_RANKER_GRAPH = "view_ranker"
+"""Name of the graph (features (batch, F) float32 -> score (batch,) float32)."""
+
+REGION_LOW: Float64Array = np.array([0.0, -0.06, -0.09])
+REGION_HIGH: Float64Array = np.array([0.15, 0.06, 0.0])
+"""[m] in ``palm_link``: the box the closing fingers sweep (0 to 15 cm along the fingers,
+6 cm to either side, up to 9 cm out on the palm's inner side)."""
+
+NEAR_CENTRE_M = 0.025
+"""[m] radius around :data:`GRASP_CENTRE_PALM` for the ``near_centre`` share."""
+
+UNTOUCHED_CLOSURE_RAD = 2.0
+"""[rad] closure angle reported for a finger that touches nothing (beyond the 1.6 rad sweep)."""
+
+GEOMETRY_FEATURES: tuple[str, ...] = (
+    *(f"closure_{finger}" for finger in range(5)),
+    *(f"touch_{finger}" for finger in range(5)),
+    "above_top",
+    "in_region",
+    "near_centre",
+    "region_x",
+    "region_y",
+    "region_z",
+    "approach_up",
+    "approach_view",
+    "fingers_up",
+    "centre_offset",
+    "centre_height",
+)
+SCORE_FEATURES: tuple[str, ...] = (
+    "evaluator_logit",
+    "evaluator_logit_z",
+    "grasp_ll_z",
+    "closing_rule",
+)
+FEATURE_NAMES: tuple[str, ...] = GEOMETRY_FEATURES + SCORE_FEATURES
+"""The view ranker's inputs, in column order (the manifest's ``ranking.view_ranker.features``
+must equal this)."""
+
+_DOWN_IN_CAMERA = np.array([0.0, -1.0, 0.0])
+
+
+def geometry_features(
+    palm_poses: Float64Array, closure_rad: Float64Array, scene: CollisionScene
+) -> Float64Array:
+    """(K, 21) :data:`GEOMETRY_FEATURES` of K grasps.
+
+    Arguments:
+        palm_poses: (K, 4, 4) ``palm_link`` poses [m] in the scene's frame.
+        closure_rad: (K, 5) [rad] the closing check's closure at contact (inf = no touch).
+        scene: The request's scene; needs a cloud. Without a support plane "up" is the
+            camera's -y (the optical frame's up).
+    """
+    cloud = scene.cloud
+    if cloud is None:
+        raise ValueError("geometry_features needs a scene with a cloud")
+    rotations, translations = palm_poses[:, :3, :3], palm_poses[:, :3, 3]
+    touching = np.isfinite(closure_rad)
+    closure = np.where(touching, closure_rad, UNTOUCHED_CLOSURE_RAD)
+    up = _DOWN_IN_CAMERA if scene.plane is None else scene.plane.normal
+    up = up / np.linalg.norm(up)
+    heights = cloud @ up
+    centres = grasp_centres(rotations, translations)
+    above = centres @ up - heights.max()
+    local = np.einsum("kji,kpj->kpi", rotations, cloud[None] - translations[:, None])
+    inside = np.all((local >= REGION_LOW) & (local <= REGION_HIGH), axis=2)
+    counts = inside.sum(axis=1)
+    mean_inside = (
+        np.where(
+            counts[:, None] > 0,
+            (local * inside[..., None]).sum(axis=1) / np.maximum(counts, 1)[:, None],
+            0.0,
+        )
+        - GRASP_CENTRE_PALM
+    )
+    near = (np.linalg.norm(local - GRASP_CENTRE_PALM, axis=2) < NEAR_CENTRE_M).sum(axis=1)
+    approach = rotations @ APPROACH_AXIS
+    fingers = rotations[:, :, 0]
+    centroid = cloud.mean(axis=0)
+    view = centroid / np.linalg.norm(centroid)
+    offset = centres - centroid
+    horizontal = np.linalg.norm(offset - (offset @ up)[:, None] * up, axis=1)
+    span = max(float(heights.max() - heights.min()), 1e-3)
+    features: Float64Array = np.column_stack(
+        [
+            closure,
+            touching.astype(float),
+            above,
+            counts / len(cloud),
+            near / len(cloud),
+            mean_inside,
+            approach @ up,
+            approach @ view,
+            fingers @ up,
+            horizontal,
+            (centres @ up - heights.min()) / span,
+        ]
+    )
+    return features
+
+
+def _z(values: Float64Array) -> Float64Array:
+    z: Float64Array = (values - values.mean()) / (values.std() + 1e-6)
+    return z
+
+
+def view_features(
+    geometry: Float64Array,
+    evaluator_prob: Float64Array,
+    grasp_log_prob: Float64Array,
+    passes: np.ndarray,
+) -> Float32Array:
+    """(K, F) float32 :data:`FEATURE_NAMES` of one view's K checked grasps.
+
+    Arguments:
+        geometry: (K, 21) :func:`geometry_features`.
+        evaluator_prob: (K,) the evaluator's p(success).
+        grasp_log_prob: (K,) Grasp Flow log-density (z-scored over the K).
+        passes: (K,) bool, the closing rule's verdict.
+    """
+    prob = np.clip(np.asarray(evaluator_prob, dtype=np.float64), 1e-4, 1.0 - 1e-4)
+    logit = np.log(prob / (1.0 - prob))
+    log_pg = np.nan_to_num(np.asarray(grasp_log_prob, dtype=np.float64), nan=0.0)
+    out: Float32Array = np.column_stack(
+        [geometry, logit, _z(logit), _z(log_pg), np.asarray(passes, dtype=np.float64)]
+    ).astype(np.float32)
+    return out
+
+
+def check_view_features(
+    check: ClosingCheck,
+    palm_poses: Float64Array,
+    scene: CollisionScene,
+    evaluator_prob: Float64Array,
+    grasp_log_prob: Float64Array,
+) -> Float32Array:
+    """(C, F) features of the C grasps the closing check checked (in their order)."""
+    rows = np.flatnonzero(check.checked)
+    geometry = geometry_features(palm_poses[rows], check.closure_rad[rows], scene)
+    return view_features(geometry, evaluator_prob[rows], grasp_log_prob[rows], check.passes[rows])
+
+
+def ranked_order(checked: np.ndarray, scores: Float64Array) -> np.ndarray:
+    """Positions of K grasps: the checked ones by ``scores`` (C,), highest first (ties in
+    their given order), then the others in their given order."""
+    rows = np.flatnonzero(checked)
+    first = rows[np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")]
+    order: np.ndarray = np.concatenate([first, np.flatnonzero(~np.asarray(checked))])
+    return order

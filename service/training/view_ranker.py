@@ -1,0 +1,309 @@
+"""Fit the view ranker (:mod:`service.pipeline.view_ranking`) and add it to a model version.
+
+Data: every collision-free candidate of label-free benchmark runs on *train* objects, each
+with its simulated label and its features (``python -m benchmarks.ranker_features``, which
+regenerates each scene's candidates through the served pipeline and computes
+:func:`~service.pipeline.view_ranking.geometry_features`). The JSON holds, per set, a list of
+trials; each trial has ``labels`` (K,), ``features`` (K, 21), ``evaluator`` (K,), ``grasp_ll``
+(K,), ``fingers`` (K,) and ``above_top_m`` (K,), in the method's order.
+
+Loss: within each trial, a softmax over the candidates' scores; the loss is minus the mean
+log-probability of the trial's lifting candidates (trials without one carry no signal for the
+order and are left out). The protocol executes the first grasp of a view's order, so the
+order within a view is what is learned, not an absolute probability.
+
+The network: standardisation (the training data's mean and spread, baked into the graph),
+then one hidden tanh layer (or none: a linear scorer). Exported as the ``view_ranker`` graph:
+``features`` (batch, F) float32 -> ``score`` (batch,) float32.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from service.pipeline.closing import ClosingRule
+from service.pipeline.view_ranking import (
+    FEATURE_NAMES,
+    GEOMETRY_FEATURES,
+    VIEW_RANKER_GRAPH,
+    view_features,
+)
+from service.training.export import (
+    BATCH,
+    MANIFEST_FILE,
+    OPSET,
+    GraphSpec,
+    TensorSpec,
+    _checked_source,
+    _file_hashes,
+    check_graph,
+    export_graph,
+)
+
+TRIALS_PER_BATCH = 64
+
+
+@dataclass(frozen=True)
+class RankerConfig:
+    """Hyper-parameters of the view ranker's fit.
+
+    Attributes:
+        hidden: Width of the hidden tanh layer; 0 = a linear scorer.
+        l2: Adam weight decay.
+        steps: Optimiser steps (batches of :data:`TRIALS_PER_BATCH` trials).
+        lr: Adam learning rate.
+        seed: Seeds the initialisation and the batches.
+    """
+
+    hidden: int = 32
+    l2: float = 1e-3
+    steps: int = 3000
+    lr: float = 1e-2
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One view's checked candidates: (K, F) features and their K simulated labels."""
+
+    features: np.ndarray
+    labels: tuple[str, ...]
+
+    @property
+    def lifted(self) -> np.ndarray:
+        """(K,) bool: the candidate lifted the object (label ``success``)."""
+        return np.array([label == "success" for label in self.labels], dtype=bool)
+
+
+def trial_from_record(record: Mapping[str, Any], rule: ClosingRule) -> Trial:
+    """A :class:`Trial` from one saved trial (one without a view has no candidates: a
+    failure for every order)."""
+    labels = record["labels"]
+    if not labels:
+        return Trial(features=np.zeros((0, len(FEATURE_NAMES)), np.float32), labels=())
+    geometry = np.asarray(record["features"], dtype=np.float64).reshape(len(labels), -1)
+    if geometry.shape[1] != len(GEOMETRY_FEATURES):
+        raise ValueError(
+            f"features: {geometry.shape[1]} columns, expected {len(GEOMETRY_FEATURES)}"
+        )
+    fingers = np.asarray(record["fingers"], dtype=int)
+    above = np.array([np.nan if a is None else a for a in record["above_top_m"]], dtype=float)
+    passes = fingers >= rule.min_fingers
+    if rule.reach_margin_m is not None:
+        passes &= ~(above > rule.reach_margin_m)
+    features = view_features(geometry, record["evaluator"], record["grasp_ll"], passes)
+    return Trial(features=features, labels=tuple(labels))
+
+
+def load_trials(path: Path, sets: Sequence[str], rule: ClosingRule) -> list[Trial]:
+    """The trials of ``sets`` in a ``benchmarks.ranker_features`` file, in file order."""
+    saved = json.loads(Path(path).read_text())
+    if tuple(saved.get("feature_names", ())) != GEOMETRY_FEATURES:
+        raise ValueError(f"{path}: its feature_names are not GEOMETRY_FEATURES")
+    return [trial_from_record(record, rule) for name in sets for record in saved["trials"][name]]
+
+
+class ViewRanker(nn.Module):
+    """Standardise, then score: (batch, F) -> (batch,)."""
+
+    mean: Tensor
+    scale: Tensor
+
+    def __init__(self, mean: np.ndarray, std: np.ndarray, hidden: int) -> None:
+        super().__init__()
+        width = len(mean)
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
+        self.register_buffer("scale", torch.tensor(1.0 / std, dtype=torch.float32))
+        self.net: nn.Module = (
+            nn.Linear(width, 1)
+            if hidden == 0
+            else nn.Sequential(nn.Linear(width, hidden), nn.Tanh(), nn.Linear(hidden, 1))
+        )
+
+    def forward(self, features: Tensor) -> Tensor:
+        out: Tensor = self.net((features - self.mean) * self.scale).squeeze(-1)
+        return out
+
+
+def _padded(trials: Sequence[Trial]) -> tuple[Tensor, Tensor, Tensor]:
+    """(T, K, F) features, (T, K) lift labels and (T, K) validity mask, zero-padded."""
+    width = max(len(t.lifted) for t in trials)
+    features = np.zeros((len(trials), width, len(FEATURE_NAMES)), dtype=np.float32)
+    lifted = np.zeros((len(trials), width), dtype=np.float32)
+    valid = np.zeros((len(trials), width), dtype=bool)
+    for i, trial in enumerate(trials):
+        k = len(trial.lifted)
+        features[i, :k], lifted[i, :k], valid[i, :k] = trial.features, trial.lifted, True
+    return torch.from_numpy(features), torch.from_numpy(lifted), torch.from_numpy(valid)
+
+
+def within_view_loss(scores: Tensor, lifted: Tensor, valid: Tensor) -> Tensor:
+    """Mean over trials of minus the mean log-softmax of each trial's lifting candidates."""
+    logp = torch.log_softmax(scores.masked_fill(~valid, -1e9), dim=1)
+    per_trial = -(logp * lifted).sum(dim=1) / lifted.sum(dim=1)
+    return per_trial.mean()
+
+
+def fit(trials: Sequence[Trial], config: RankerConfig) -> ViewRanker:
+    """A :class:`ViewRanker` fitted on the trials that have at least one lifting candidate."""
+    useful = [t for t in trials if t.lifted.any()]
+    if not useful:
+        raise ValueError("trials: none has a lifting candidate")
+    stacked = np.vstack([t.features for t in trials]).astype(np.float64)
+    std = stacked.std(axis=0)
+    model = ViewRanker(stacked.mean(axis=0), np.where(std > 1e-6, std, 1.0), config.hidden)
+    torch.manual_seed(config.seed)
+    for layer in model.net.modules():
+        if isinstance(layer, nn.Linear):
+            layer.reset_parameters()
+    features, lifted, valid = _padded(useful)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.l2)
+    generator = torch.Generator().manual_seed(config.seed)
+    model.train()
+    for _ in range(config.steps):
+        batch = torch.randint(
+            len(useful), (min(TRIALS_PER_BATCH, len(useful)),), generator=generator
+        )
+        loss = within_view_loss(model(features[batch]), lifted[batch], valid[batch])
+        optimiser.zero_grad()
+        torch.autograd.backward(loss)
+        optimiser.step()
+    model.eval()
+    return model
+
+
+def served_success(trial: Trial, order: Sequence[int], top: int = 20) -> bool:
+    """The benchmark's protocol on a labelled view: the first of the top ``top`` candidates
+    in ``order`` that the simulator could place (label not ``collision``) lifts."""
+    for position in list(order)[:top]:
+        if trial.labels[position] != "collision":
+            return trial.labels[position] == "success"
+    return False
+
+
+def served_rate(model: ViewRanker | None, trials: Sequence[Trial], top: int = 20) -> float:
+    """Success [%] over ``trials`` when each is served in the model's order (None: in the
+    given order, the method's)."""
+    wins = 0
+    for trial in trials:
+        if model is None:
+            order = np.arange(len(trial.labels))
+        else:
+            order = np.argsort(-scores(model, trial), kind="stable")
+        wins += served_success(trial, order.tolist(), top)
+    return 100.0 * wins / len(trials) if trials else float("nan")
+
+
+def cross_validated(
+    trials: Sequence[Trial], config: RankerConfig, *, folds: int = 5, group: int = 5
+) -> float:
+    """Served success [%] on held-out trials: ``folds`` folds over blocks of ``group``
+    consecutive trials (one object's views, so a fold holds out whole objects)."""
+    fold_of = [(i // group) % folds for i in range(len(trials))]
+    wins = 0.0
+    for k in range(folds):
+        train = [t for t, f in zip(trials, fold_of, strict=True) if f != k]
+        held = [t for t, f in zip(trials, fold_of, strict=True) if f == k]
+        wins += served_rate(fit(train, config), held) * len(held)
+    return wins / len(trials)
+
+
+def scores(model: ViewRanker, trial: Trial) -> np.ndarray:
+    """(K,) the model's scores of one trial's candidates."""
+    with torch.no_grad():
+        out: np.ndarray = model(torch.from_numpy(trial.features)).numpy()
+    return out
+
+
+def graph_spec(model: ViewRanker) -> GraphSpec:
+    """The ``view_ranker`` graph's export description."""
+    return GraphSpec(
+        VIEW_RANKER_GRAPH,
+        model,
+        (TensorSpec("features", (BATCH, len(FEATURE_NAMES))),),
+        (TensorSpec("score", (BATCH,)),),
+        "View ranker: per-grasp features (ranking.view_ranker.features) -> score "
+        "(higher = served first among the view's collision-free grasps)",
+    )
+
+
+def add_view_ranker(
+    model: ViewRanker,
+    source_dir: Path,
+    out_dir: Path,
+    *,
+    config: RankerConfig,
+    training: Mapping[str, Any],
+    opset: int = OPSET,
+) -> dict[str, Any]:
+    """A new model version ``out_dir``: ``source_dir``'s files byte for byte plus the
+    ``view_ranker`` graph, and ``ranking.view_ranker`` in the manifest.
+
+    Raises:
+        ValueError: The source has no closing check (the ranker reads its verdict), a
+            source file fails its checksum, or ``out_dir`` exists or is the source.
+        RuntimeError: The exported graph fails verification.
+    """
+    source, out = Path(source_dir), Path(out_dir)
+    manifest = _checked_source(source, out)
+    if manifest.get("ranking", {}).get("closing") is None:
+        raise ValueError("source_dir: the model has no ranking.closing, which the ranker reads")
+    if out.exists():
+        raise FileExistsError(f"{out} exists (versions are immutable)")
+    spec = graph_spec(model)
+    staging = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        for name in manifest["files"]:
+            shutil.copyfile(source / name, staging / name)
+        export_graph(spec, staging / spec.file, opset=opset)
+        check_graph(spec, staging / spec.file)
+        raw = (source / MANIFEST_FILE).read_bytes()
+        manifest.update(
+            name=out.parent.name,
+            version=out.name,
+            created_utc=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            derived_from={
+                "version": f"{source.parent.name}/{source.name}",
+                "manifest_sha256": hashlib.sha256(raw).hexdigest(),
+                "replaced": [],
+                "added": [spec.name],  # a new graph: its file is the only new one
+                "changed": ["ranking.view_ranker"],
+            },
+        )
+        manifest["graphs"][spec.name] = {
+            "file": spec.file,
+            "description": spec.description,
+            "inputs": [t.to_dict() for t in spec.inputs],
+            "outputs": [t.to_dict() for t in spec.outputs],
+        }
+        manifest["ranking"]["view_ranker"] = {
+            "graph": spec.name,
+            "features": list(FEATURE_NAMES),
+            "hidden": config.hidden,
+            "l2": config.l2,
+            "steps": config.steps,
+            "lr": config.lr,
+            "seed": config.seed,
+            "training": dict(training),
+        }
+        manifest["exporter"]["view_ranker"] = {"torch": torch.__version__, "opset": opset}
+        manifest["files"] = _file_hashes(staging)
+        (staging / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+        staging.rename(out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return manifest

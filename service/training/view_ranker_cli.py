@@ -1,0 +1,75 @@
+"""``ffhflow view-ranker``: fit the view ranker on labelled train views and add it to a
+model version (``service.training.view_ranker``; docs/evaluation.md, "The view ranker").
+
+    ffhflow view-ranker --features data/features.json --from model_store/ffhflow-lvm/8 \\
+        --to model_store/ffhflow-lvm/9 [--sets train] [--hidden 32] [--l2 1e-3] \\
+        [--steps 1000] [--seed 0] [--cross-validate]
+
+``--features`` comes from ``python -m benchmarks.ranker_features`` on label-free runs. Only
+``--sets`` are fitted on (default: ``train``); the file's other sets are scored after the
+fit, for the record. torch is imported only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options on ``parser``."""
+    parser.add_argument("--features", required=True, type=Path, help="benchmarks.ranker_features")
+    parser.add_argument("--from", dest="source", required=True, type=Path, help="model version")
+    parser.add_argument("--to", dest="target", required=True, type=Path, help="new version")
+    parser.add_argument("--sets", nargs="+", default=["train"], help="sets to fit on")
+    parser.add_argument("--hidden", type=int, default=32, help="hidden width (0: linear)")
+    parser.add_argument("--l2", type=float, default=1e-3)
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--lr", type=float, default=1e-2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--cross-validate", action="store_true", help="also 5-fold CV over the fitted sets"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.geometry.bps import sha256_file
+    from service.pipeline.closing import ClosingRule
+    from service.runtime.manifest import load_manifest
+    from service.training import view_ranker as vr
+
+    closing = load_manifest(args.source).ranking.closing
+    if closing is None:
+        raise SystemExit(f"{args.source}: no ranking.closing; the view ranker reads its verdict")
+    rule = ClosingRule(closing.min_fingers, reach_margin_m=closing.reach_margin_m)
+    config = vr.RankerConfig(
+        hidden=args.hidden, l2=args.l2, steps=args.steps, lr=args.lr, seed=args.seed
+    )
+    saved = json.loads(args.features.read_text())
+    trials = vr.load_trials(args.features, args.sets, rule)
+    training: dict[str, object] = {
+        "features_file": args.features.name,
+        "features_sha256": sha256_file(args.features),
+        "sources": saved.get("sources", []),
+        "method": saved.get("method"),
+        "sets": list(args.sets),
+        "trials": len(trials),
+        "candidates": int(sum(len(t.labels) for t in trials)),
+        "served_success_in_order_pct": round(vr.served_rate(None, trials), 2),
+    }
+    if args.cross_validate:
+        training["cross_validated_pct"] = round(vr.cross_validated(trials, config), 2)
+    model = vr.fit(trials, config)
+    training["served_success_fitted_pct"] = round(vr.served_rate(model, trials), 2)
+    for name in saved["sets"]:
+        if name not in args.sets:
+            held = vr.load_trials(args.features, [name], rule)
+            sys.stdout.write(
+                f"{name}: {len(held)} views, in order {vr.served_rate(None, held):.1f} %, "
+                f"ranked {vr.served_rate(model, held):.1f} % (offline, from the run's labels)\n"
+            )
+    vr.add_view_ranker(model, args.source, args.target, config=config, training=training)
+    sys.stdout.write(json.dumps(training, indent=2) + f"\nwrote {args.target}\n")
+    return 0

@@ -1,0 +1,212 @@
+"""The view ranker: fitted on labelled views, exported, added to a version and served."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("onnxruntime")
+
+from service.pipeline.view_ranking import FEATURE_NAMES  # noqa: E402
+from service.training import view_ranker as vr  # noqa: E402
+from service.types import GenerateRequest, SceneSpec  # noqa: E402
+from tests.fixtures import (  # noqa: E402
+    LVM_NAME,
+    add_synthetic_view_ranker,
+    copy_store,
+    mustard_view,
+    shared_tiny_store,
+    synthetic_views,
+)
+
+
+def test_a_fitted_ranker_finds_the_lifting_candidates():
+    config = vr.RankerConfig(hidden=8, steps=300)
+    model = vr.fit(synthetic_views(120, 0, collisions=True), config)
+    held = synthetic_views(60, 1, collisions=True)
+    assert vr.served_rate(None, held) < 40.0
+    assert vr.served_rate(model, held) > 90.0
+    # the same config and data give the same ranker
+    again = vr.fit(synthetic_views(120, 0, collisions=True), config)
+    np.testing.assert_array_equal(vr.scores(model, held[0]), vr.scores(again, held[0]))
+
+
+def test_the_protocol_skips_collisions_and_fails_empty_views():
+    view = vr.Trial(
+        features=np.zeros((3, len(FEATURE_NAMES)), np.float32),
+        labels=("collision", "success", "lost_contact"),
+    )
+    assert vr.served_success(view, [0, 1, 2]) and not vr.served_success(view, [2, 1, 0])
+    assert not vr.served_success(view, [0], top=1)
+    empty = vr.Trial(features=np.zeros((0, len(FEATURE_NAMES)), np.float32), labels=())
+    assert vr.served_rate(None, [empty]) == 0.0
+
+
+def test_within_view_loss_prefers_lifting_candidates_first():
+    import torch
+
+    lifted = torch.tensor([[0.0, 1.0, 0.0]])
+    valid = torch.tensor([[True, True, False]])
+    good = vr.within_view_loss(torch.tensor([[0.0, 5.0, 99.0]]), lifted, valid)
+    bad = vr.within_view_loss(torch.tensor([[5.0, 0.0, 99.0]]), lifted, valid)
+    assert float(good) < 0.01 < float(bad)  # the padded candidate's score does not count
+
+
+@pytest.fixture(scope="module")
+def ranked_store(tmp_path_factory):
+    """The tiny lvm as version 2 (a closing check) and version 3 (2 plus a view ranker)."""
+    from service.evaluation.manifest_edit import derive_version
+
+    store = copy_store(
+        shared_tiny_store(tmp_path_factory), tmp_path_factory.mktemp("ranker") / "store"
+    )
+
+    def edit(data):
+        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
+
+    derive_version(store / LVM_NAME / "1", store / LVM_NAME / "2", edit, changed="ranking.closing")
+    model = add_synthetic_view_ranker(store / LVM_NAME / "2", store / LVM_NAME / "3")
+    return store, model
+
+
+def test_add_view_ranker_writes_a_checked_version(ranked_store):
+    from service.runtime.manifest import load_manifest
+    from service.runtime.model_store import verify_files
+
+    store, _ = ranked_store
+    manifest = load_manifest(store / LVM_NAME / "3")
+    verify_files(store / LVM_NAME / "3", manifest)
+    ranker = manifest.ranking.view_ranker
+    assert ranker is not None and ranker.features == FEATURE_NAMES and ranker.hidden == 8
+    assert manifest.graphs["view_ranker"].width("features") == len(FEATURE_NAMES)
+    source = json.loads((store / LVM_NAME / "2" / "manifest.json").read_text())
+    assert set(manifest.files) == set(source["files"]) | {"view_ranker.onnx"}
+    with pytest.raises(FileExistsError):
+        vr.add_view_ranker(
+            ranked_store[1],
+            store / LVM_NAME / "2",
+            store / LVM_NAME / "3",
+            config=vr.RankerConfig(),
+            training={},
+        )
+    with pytest.raises(ValueError, match="ranking.closing"):
+        vr.add_view_ranker(
+            ranked_store[1],
+            store / LVM_NAME / "1",
+            store / LVM_NAME / "9",
+            config=vr.RankerConfig(),
+            training={},
+        )
+    assert not (store / LVM_NAME / "9").exists()
+
+
+def test_the_served_order_is_the_rankers_among_the_checked_grasps(ranked_store, ycb_dir):
+    import torch
+
+    from service.pipeline.pipeline import collision_scene
+    from service.pipeline.view_ranking import check_view_features
+    from service.runtime.model_store import ModelStore
+
+    store, model = ranked_store
+    registry = ModelStore(store, version_policy="all", max_samples=300)
+    registry.load()
+    closing, ranked = registry.get(LVM_NAME, "2")[1], registry.get(LVM_NAME, "3")[1]
+    view = mustard_view(ycb_dir)
+    point, normal = view["table"]
+    scene = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=True)
+    ask = GenerateRequest(
+        points=view["points"], frame_id="camera", num_samples=200, top_k=200, seed=11, scene=scene
+    )
+    before, after = closing.generate(ask), ranked.generate(ask)
+    assert before.scores.view_rank is None and "view_rank" not in before.timings_ms
+    assert after.scores.view_rank is not None and "view_rank" in after.timings_ms
+    assert after.closing is not None and before.closing is not None
+    checked = after.closing.checked
+    assert 0 < checked.sum() < len(checked), "the tiny model should give both kinds"
+    # the checked grasps first, in decreasing ranker score; the others after, score NaN
+    count = int(checked.sum())
+    assert checked[:count].all() and not checked[count:].any()
+    score = after.scores.view_rank
+    assert np.all(np.diff(score[:count]) <= 0) and np.isnan(score[count:]).all()
+    # the same grasps as version 2, reordered; the unchecked ones keep their order
+    assert sorted(map(tuple, after.grasps.translations.round(9))) == sorted(
+        map(tuple, before.grasps.translations.round(9))
+    )
+    np.testing.assert_array_equal(
+        after.grasps.translations[count:], before.grasps.translations[~before.closing.checked]
+    )
+    # served scores are the torch model's on the features of the served grasps
+    features = check_view_features(
+        after.closing,
+        after.grasps.as_matrices(),
+        collision_scene(scene, view["points"].astype(np.float64)),
+        after.scores.evaluator_success_prob,
+        after.scores.grasp_log_likelihood,
+    )
+    with torch.no_grad():
+        expected = model(torch.from_numpy(features)).numpy()
+    np.testing.assert_allclose(score[:count], expected, rtol=1e-4, atol=1e-4)
+    # without the cloud there is nothing to rank: version 2's answer
+    no_cloud = GenerateRequest(
+        points=view["points"], frame_id="camera", num_samples=50, top_k=10, seed=3
+    )
+    plain = ranked.generate(no_cloud)
+    assert plain.scores.view_rank is None and not math.isnan(plain.scores.score[0])
+
+
+def test_a_ranker_fitted_on_other_features_is_refused(ranked_store, tmp_path):
+    from service.errors import ModelNotReady
+    from service.runtime.manifest import load_manifest
+    from service.runtime.model_store import ModelStore
+
+    store = copy_store(ranked_store[0], tmp_path / "store")
+    path = store / LVM_NAME / "3" / "manifest.json"
+    data = json.loads(path.read_text())
+    data["ranking"]["view_ranker"]["features"][0] = "something_else"
+    path.write_text(json.dumps(data))
+    manifest = load_manifest(store / LVM_NAME / "3")
+    registry = ModelStore(store, version_policy="all", max_samples=300)
+    registry.load()
+    with pytest.raises(ModelNotReady, match="view_ranker.features"):
+        registry.get(LVM_NAME, "3")
+    assert manifest.ranking.view_ranker is not None  # the manifest itself is well-formed
+    registry.get(LVM_NAME, "2")  # the other versions are served
+
+
+def test_a_short_answer_is_the_head_of_the_full_ranking(ranked_store, ycb_dir):
+    """With a view ranker every sample is ranked, whatever top_k: a top_k answer is the
+    head of the full answer, and collision_free_only keeps its first free grasps."""
+    from service.runtime.model_store import ModelStore
+
+    registry = ModelStore(ranked_store[0], version_policy="all", max_samples=300)
+    registry.load()
+    ranked = registry.get(LVM_NAME, "3")[1]
+    view = mustard_view(ycb_dir)
+    point, normal = view["table"]
+    scene = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=True)
+
+    def ask(top_k: int, free_only: bool = False):
+        return ranked.generate(
+            GenerateRequest(points=view["points"], frame_id="camera", num_samples=120,
+                            top_k=top_k, seed=5, scene=scene, collision_free_only=free_only)
+        )  # fmt: skip
+
+    full, short, free = ask(120), ask(12), ask(6, True)
+    assert full.collision is not None and short.collision is not None
+    assert short.scores.view_rank is not None and full.scores.view_rank is not None
+    np.testing.assert_array_equal(short.grasps.translations, full.grasps.translations[:12])
+    np.testing.assert_array_equal(short.scores.view_rank, full.scores.view_rank[:12])
+    assert short.collision.contacts == full.collision.contacts[:12]
+    assert short.closing is not None and np.array_equal(
+        short.closing.passes, full.closing.passes[:12]
+    )
+    first_free = np.flatnonzero(~full.collision.in_collision)[:6]
+    assert free.collision is not None and not free.collision.in_collision.any()
+    np.testing.assert_array_equal(free.grasps.translations, full.grasps.translations[first_free])
+    # contacts are listed for the returned grasps in collision
+    colliding = np.flatnonzero(full.collision.in_collision)
+    assert len(colliding) and all(full.collision.contacts[i] for i in colliding)

@@ -60,6 +60,29 @@ Extra = Callable[[GraspBatch, CollisionScene], Mapping[str, Sequence[Any]]]
 """More per-candidate features of a trial's collision-free candidates (in the order given)."""
 
 
+def _match(candidates: Any, stored: Mapping[str, Any]) -> list[Any]:
+    """Each regenerated candidate's position in the run's list, or None. By the two
+    log-likelihoods; for a method without them (the cVAE: null) by position, the regenerated
+    order being the run's (deterministic for a seed), checked on the evaluator's probability."""
+    stored_ll = [math.nan if g is None else g for g in stored["grasp_log_likelihood"]]
+    if not np.all(np.isnan(np.asarray(stored_ll, dtype=float))):
+        index = {
+            _key(g, p): i
+            for i, (g, p) in enumerate(
+                zip(stored["grasp_log_likelihood"], stored["prior_log_likelihood"], strict=True)
+            )
+        }
+        return [
+            index.get(_key(g, p))
+            for g, p in zip(candidates.grasp_log_prob, candidates.prior_log_prob, strict=True)
+        ]
+    probability = stored["evaluator_prob"]
+    return [
+        i if i < len(probability) and abs(float(q) - float(probability[i])) < 1e-4 else None
+        for i, q in enumerate(candidates.evaluator_prob)
+    ]
+
+
 def trial_checks(
     obj: EvalObject,
     records: Sequence[Mapping[str, Any]],
@@ -75,12 +98,6 @@ def trial_checks(
     for record in records:
         entry = record["methods"][method]
         stored = entry["candidates"]
-        index = {
-            _key(g, p): i
-            for i, (g, p) in enumerate(
-                zip(stored["grasp_log_likelihood"], stored["prior_log_likelihood"], strict=True)
-            )
-        }
         seeds = trial_seeds(settings.seed, obj.id, int(record["trial"]))
         scene = build_scene(
             obj.urdf, seeds, trial_settings=settings.trial, view_settings=settings.views
@@ -93,10 +110,7 @@ def trial_checks(
             collision = collision_scene(spec, scene.points_camera.astype(np.float64))
         finally:
             scene.close()
-        matched = [
-            index.get(_key(g, p))
-            for g, p in zip(candidates.grasp_log_prob, candidates.prior_log_prob, strict=True)
-        ]
+        matched = _match(candidates, stored)
         pairs = [
             (i, j)
             for i, j in enumerate(matched)

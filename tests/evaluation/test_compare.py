@@ -506,3 +506,29 @@ def test_the_documented_closing_check_temperature_numbers():
     for version, counts in ((16, (102, 107, 28, 33)), (17, (101, 107, 28, 34))):
         rates, _ = compare([v8, sweep], f"ffhflow-lvm@{version}", "ffhflow-lvm@8")
         assert _counts(rates, "similar") == counts, version
+
+
+def test_the_documented_view_ranker_numbers():
+    """docs/evaluation.md "The view ranker": lvm/9 (lvm/8 + the view ranker) against lvm/8
+    on the same 640 scenes, and against the plain cVAE and the cVAE with the closing check."""
+    v3, v8, v9, cvae3 = _committed(
+        "eval_v3_t20.json.gz",
+        "eval_v8_t20.json.gz",
+        "eval_v9_t20.json.gz",
+        "eval_cvae3_closing_t20.json.gz",
+    )
+    rates, quality = compare([v8, v9], "ffhflow-lvm@9", "ffhflow-lvm@8")
+    assert _counts(rates, "similar") == (144, 107, 61, 24)  # 60.0 % against 44.6 %
+    by_group = {r.group: r for r in rates}
+    assert (by_group["ycb"].a_only, by_group["ycb"].b_only) == (35, 11)
+    assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (50, 27)
+    assert _counts(rates, "all") == (271, 211, 111, 51)
+    assert by_group["all"].p_value < 1e-5
+    q = {x.group: x for x in quality}
+    assert (q["all"].relabelled, q["all"].simulated_twice) == (7, 2400)
+    rates, _ = compare([v3, v9], "ffhflow-lvm@9", "ffhnet-cvae")
+    assert _counts(rates, "similar") == (144, 111, 64, 31)  # 60.0 % against 46.2 %
+    by_group = {r.group: r for r in rates}
+    assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (101, 59)
+    rates, _ = compare([cvae3, v9], "ffhflow-lvm@9", "ffhnet-cvae@3")
+    assert _counts(rates, "similar") == (144, 115, 58, 29)

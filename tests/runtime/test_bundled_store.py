@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "8"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
+    assert {("ffhflow-lvm", "9"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 
@@ -40,12 +40,18 @@ def test_bundled_flows_are_calibrated_and_the_files_small(store: ModelStore) -> 
         assert not path.is_file() or path.stat().st_size <= 50 * 2**20, path  # the store's limit
 
 
-def test_the_default_lvm_samples_cold_and_serves_the_closing_check(store: ModelStore) -> None:
-    """lvm/8 is lvm/7's files with the closing check in its served order (docs/evaluation.md,
-    "The closing check"); lvm/7 is lvm/4's with the Grasp Flow's noise at temperature 0.5
-    ("Sampling temperature"); both stay in the store for rollback."""
+def test_the_default_lvm_samples_cold_and_serves_the_view_ranker(store: ModelStore) -> None:
+    """lvm/9 is lvm/8's files plus a view ranker (docs/evaluation.md, "The view ranker");
+    lvm/8 is lvm/7's with the closing check in its served order ("The closing check"); lvm/7
+    is lvm/4's with the Grasp Flow's noise at temperature 0.5 ("Sampling temperature"); all
+    stay in the store for rollback."""
+    from service.pipeline.view_ranking import FEATURE_NAMES
+
     info, pipeline = store.get(None, None)
-    assert (info.name, info.version) == ("ffhflow-lvm", "8")
+    assert (info.name, info.version) == ("ffhflow-lvm", "9")
+    ranker = pipeline.view_ranker
+    assert ranker is not None and ranker.features == FEATURE_NAMES and info.view_ranker
+    assert ranker.training["sets"] == ["train"]  # fitted on train objects only
     rule = pipeline.closing_rule
     assert rule is not None and (rule.min_fingers, rule.reach_margin_m) == (4, 0.01)
     assert pipeline.sampling.grasp_temperature == 0.5
@@ -71,7 +77,8 @@ def test_bundled_model_answers_the_readme_example(store: ModelStore) -> None:
 def test_a_derived_version_matches_its_source() -> None:
     """``ffhflow-lvm/4`` is lvm/3 with a new evaluator (``export --generator-from``) and
     ``ffhflow-lvm/7`` is lvm/4 with sampling temperatures (``eval-sim temperature``) and
-    ``ffhflow-lvm/8`` lvm/7 with a closing check (``eval-sim closing``): each
+    ``ffhflow-lvm/8`` lvm/7 with a closing check (``eval-sim closing``) and ``ffhflow-lvm/9``
+    lvm/8 with a view ranker (``ffhflow view-ranker``, an added graph): each
     manifest names its source by the source manifest's sha256, and every file it did not
     replace is the source's."""
     import hashlib
@@ -89,8 +96,11 @@ def test_a_derived_version_matches_its_source() -> None:
         assert hashlib.sha256(source_bytes).hexdigest() == source["manifest_sha256"]
         source_files = json.loads(source_bytes)["files"]
         replaced = {manifest["graphs"][name]["file"] for name in source["replaced"]}
-        if not replaced:  # only manifest blocks changed (eval-sim temperature)
+        added = {manifest["graphs"][name]["file"] for name in source.get("added", [])}
+        assert set(manifest["files"]) == set(source_files) | added
+        if not replaced and not added:  # only manifest blocks changed (eval-sim temperature)
             assert source["changed"] and manifest["files"] == source_files
         for name, digest in manifest["files"].items():
-            assert (digest == source_files[name]) == (name not in replaced), name
+            if name not in added:
+                assert (digest == source_files[name]) == (name not in replaced), name
     assert derived >= 3

@@ -98,18 +98,24 @@ def geometry_features(
     heights = cloud @ up
     centres = grasp_centres(rotations, translations)
     above = centres @ up - heights.max()
-    local = np.einsum("kji,kpj->kpi", rotations, cloud[None] - translations[:, None])
-    inside = np.all((local >= REGION_LOW) & (local <= REGION_HIGH), axis=2)
-    counts = inside.sum(axis=1)
-    mean_inside = (
-        np.where(
-            counts[:, None] > 0,
-            (local * inside[..., None]).sum(axis=1) / np.maximum(counts, 1)[:, None],
-            0.0,
-        )
-        - GRASP_CENTRE_PALM
+    # The cloud in each palm frame, one (P, K) array per palm axis: R_k^T (p - t_k), as
+    # three matrix products (much faster than a (K, P, 3) batched product).
+    palm_translations = np.einsum("kji,kj->ki", rotations, translations)  # R_k^T t_k, (K, 3)
+    axes = [cloud @ rotations[:, :, i].T - palm_translations[:, i] for i in range(3)]
+    inside = np.ones(axes[0].shape, dtype=bool)
+    for axis, low, high in zip(axes, REGION_LOW, REGION_HIGH, strict=True):
+        inside &= (axis >= low) & (axis <= high)
+    counts = inside.sum(axis=0)
+    mean_inside = np.column_stack(
+        [
+            np.where(counts > 0, (axis * inside).sum(axis=0) / np.maximum(counts, 1), 0.0) - centre
+            for axis, centre in zip(axes, GRASP_CENTRE_PALM, strict=True)
+        ]
     )
-    near = (np.linalg.norm(local - GRASP_CENTRE_PALM, axis=2) < NEAR_CENTRE_M).sum(axis=1)
+    squared = sum(
+        (axis - centre) ** 2 for axis, centre in zip(axes, GRASP_CENTRE_PALM, strict=True)
+    )
+    near = (np.asarray(squared) < NEAR_CENTRE_M**2).sum(axis=0)
     approach = rotations @ APPROACH_AXIS
     fingers = rotations[:, :, 0]
     centroid = cloud.mean(axis=0)

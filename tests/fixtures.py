@@ -204,6 +204,20 @@ def derive_cli(command: str, store: Path, *extra: str) -> int:
     return main([*args, *extra])
 
 
+def add_closing_version(store: Path) -> Path:
+    """Version 2 of the store's tiny lvm: version 1's files with a closing check (one finger,
+    no reach test, so the tiny model's grasps both pass and fail), derived the way
+    ``ffhflow eval-sim closing`` derives one. Returns the version folder."""
+    from service.evaluation.manifest_edit import derive_version
+
+    def edit(data: dict[str, Any]) -> None:
+        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
+
+    target = store / LVM_NAME / "2"
+    derive_version(store / LVM_NAME / "1", target, edit, changed="ranking.closing")
+    return target
+
+
 def synthetic_views(count: int, seed: int, *, collisions: bool = False) -> list[Any]:
     """``count`` synthetic labelled views (:class:`service.training.view_ranker.Trial`) of 30
     random candidates each: a candidate lifts when its fourth feature exceeds 1 (about one

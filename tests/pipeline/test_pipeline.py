@@ -500,16 +500,11 @@ def test_concurrent_requests_match_sequential_ones(lvm_pipeline, view):
 def closing_pipelines(tiny_store, tmp_path_factory):
     """The tiny lvm as version 1 and as version 2 = its files with a closing check (at least
     one finger, no reach test), derived the way ``eval-sim closing`` derives them."""
-    from service.evaluation.manifest_edit import derive_version
     from service.runtime.model_store import ModelStore
-    from tests.fixtures import LVM_NAME, copy_store
+    from tests.fixtures import LVM_NAME, add_closing_version, copy_store
 
     store = copy_store(tiny_store, tmp_path_factory.mktemp("closing") / "store")
-
-    def edit(data):
-        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
-
-    derive_version(store / LVM_NAME / "1", store / LVM_NAME / "2", edit, changed="ranking.closing")
+    add_closing_version(store)
     registry = ModelStore(store, version_policy="all", max_samples=300)
     registry.load()
     return registry.get(LVM_NAME, "1")[1], registry.get(LVM_NAME, "2")[1]

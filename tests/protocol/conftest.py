@@ -147,3 +147,14 @@ def grpc_stub(real_server: Running) -> Iterator[pb_grpc.GraspServiceStub]:
 def cloud() -> np.ndarray:
     """(3000, 3) float32 sphere points 0.6 m in front of a camera."""
     return sphere_cloud(3000, seed=3)
+
+
+@pytest.fixture(scope="module")
+def view(ycb_dir: Path) -> tuple[np.ndarray, list[float], list[float]]:
+    """The mustard bottle's rendered view: cloud and table plane (point, normal), in the
+    camera frame (tests of the closing check and the view ranker on the wire)."""
+    from tests.fixtures import mustard_view
+
+    rendered = mustard_view(ycb_dir)
+    point, normal = rendered["table"]
+    return rendered["points"], point.tolist(), normal.tolist()

@@ -12,31 +12,18 @@ import pytest
 
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2 as pb
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2_grpc as pb_grpc
-from tests.fixtures import LVM_NAME, copy_store, mustard_view
+from tests.fixtures import LVM_NAME, add_closing_version, copy_store
 from tests.protocol.conftest import Running, make_settings, start_service
 
 pytest.importorskip("onnxruntime")
 
 
 @pytest.fixture(scope="module")
-def view(ycb_dir):
-    """The mustard bottle's rendered view: cloud and table plane, in the camera frame."""
-    rendered = mustard_view(ycb_dir)
-    point, normal = rendered["table"]
-    return rendered["points"], point.tolist(), normal.tolist()
-
-
-@pytest.fixture(scope="module")
 def closing_server(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Running]:
     """The tiny lvm as version 2 with a closing check (one finger, no reach test) beside 1."""
-    from service.evaluation.manifest_edit import derive_version
-
     store = copy_store(tiny_store, tmp_path_factory.mktemp("closing") / "store")
 
-    def edit(data: dict) -> None:
-        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
-
-    derive_version(store / LVM_NAME / "1", store / LVM_NAME / "2", edit, changed="ranking.closing")
+    add_closing_version(store)
     settings = make_settings(model_store=store, default_model=LVM_NAME, model_versions="all")
     with start_service(settings) as running:
         yield running
@@ -204,23 +191,7 @@ def test_rest_and_grpc_evaluate_report_generates_closing_check_in_the_callers_or
     for result, check in zip(rest["results"], checks, strict=True):
         assert check["checked"] == (not result["collision"]["in_collision"])
     assert "closing" in rest["timings"]
-    cloud, point, normal = view
-    with closing_server.grpc_channel() as channel:
-        reply = pb_grpc.GraspServiceStub(channel).Evaluate(
-            pb.EvaluateRequest(
-                points=cloud.astype("<f4").tobytes(),
-                frame_id="camera_optical",
-                model=pb.ModelRef(name=LVM_NAME, version="2"),
-                scene=pb.Scene(support_plane=pb.SupportPlane(point=point, normal=normal)),
-                grasps=[
-                    pb.GraspIn(
-                        matrix=[v for row in g["palm_pose"]["matrix"] for v in row],
-                        joint_positions=g["joint_positions"],
-                    )
-                    for g in inputs
-                ],
-            )
-        )
+    reply = _grpc_evaluate(closing_server, view, inputs, use_cloud=True)
     assert len(reply.results) == len(checks)
     for mine, check in zip(reply.results, checks, strict=True):
         assert mine.HasField("closing")
@@ -236,22 +207,17 @@ def test_rest_and_grpc_evaluate_report_generates_closing_check_in_the_callers_or
             assert above == pytest.approx(check["grasp_centre_above_top_m"])
 
 
-def test_evaluate_reports_no_closing_check_without_the_rule_the_scene_or_the_cloud(
-    closing_server, view, generated
-):
-    inputs = _reversed_inputs(generated)[:10]
-    for version, scene in (("1", True), ("2", None), ("2", False)):
-        results = _rest_evaluate(closing_server, view, inputs, version, scene)["results"]
-        assert all(r["closing"] is None for r in results), (version, scene)
+def _grpc_evaluate(running: Running, view: tuple, inputs: list, *, use_cloud: bool):
+    """gRPC Evaluate of REST-shaped ``inputs`` on version 2, with the table as the scene."""
     cloud, point, normal = view
-    with closing_server.grpc_channel() as channel:
-        reply = pb_grpc.GraspServiceStub(channel).Evaluate(
+    with running.grpc_channel() as channel:
+        return pb_grpc.GraspServiceStub(channel).Evaluate(
             pb.EvaluateRequest(
                 points=cloud.astype("<f4").tobytes(),
                 frame_id="camera_optical",
                 model=pb.ModelRef(name=LVM_NAME, version="2"),
                 scene=pb.Scene(
-                    support_plane=pb.SupportPlane(point=point, normal=normal), use_cloud=False
+                    support_plane=pb.SupportPlane(point=point, normal=normal), use_cloud=use_cloud
                 ),
                 grasps=[
                     pb.GraspIn(
@@ -262,6 +228,16 @@ def test_evaluate_reports_no_closing_check_without_the_rule_the_scene_or_the_clo
                 ],
             )
         )
+
+
+def test_evaluate_reports_no_closing_check_without_the_rule_the_scene_or_the_cloud(
+    closing_server, view, generated
+):
+    inputs = _reversed_inputs(generated)[:10]
+    for version, scene in (("1", True), ("2", None), ("2", False)):
+        results = _rest_evaluate(closing_server, view, inputs, version, scene)["results"]
+        assert all(r["closing"] is None for r in results), (version, scene)
+    reply = _grpc_evaluate(closing_server, view, inputs, use_cloud=False)
     assert len(reply.results) == len(inputs)
     assert not any(r.HasField("closing") for r in reply.results)
 

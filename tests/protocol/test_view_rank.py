@@ -12,7 +12,7 @@ import pytest
 
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2 as pb
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2_grpc as pb_grpc
-from tests.fixtures import LVM_NAME, add_synthetic_view_ranker, copy_store, mustard_view
+from tests.fixtures import LVM_NAME, add_closing_version, add_synthetic_view_ranker, copy_store
 from tests.protocol.conftest import Running, make_settings, start_service
 
 pytest.importorskip("onnxruntime")
@@ -22,25 +22,12 @@ REQUEST = {"seed": 7, "num_samples": 120, "top_k": 120}
 
 
 @pytest.fixture(scope="module")
-def view(ycb_dir):
-    """The mustard bottle's rendered view: cloud and table plane, in the camera frame."""
-    rendered = mustard_view(ycb_dir)
-    point, normal = rendered["table"]
-    return rendered["points"], point.tolist(), normal.tolist()
-
-
-@pytest.fixture(scope="module")
 def ranker_server(tiny_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Running]:
     """The tiny lvm as version 1 (plain), 2 (a closing check, one finger, no reach test) and
     3 (2 plus a view ranker fitted on synthetic views)."""
-    from service.evaluation.manifest_edit import derive_version
-
     store = copy_store(tiny_store, tmp_path_factory.mktemp("view_rank") / "store")
 
-    def edit(data: dict) -> None:
-        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
-
-    derive_version(store / LVM_NAME / "1", store / LVM_NAME / "2", edit, changed="ranking.closing")
+    add_closing_version(store)
     add_synthetic_view_ranker(store / LVM_NAME / "2", store / LVM_NAME / "3")
     settings = make_settings(model_store=store, default_model=LVM_NAME, model_versions="all")
     with start_service(settings) as running:

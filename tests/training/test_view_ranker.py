@@ -16,6 +16,7 @@ from service.training import view_ranker as vr  # noqa: E402
 from service.types import GenerateRequest, SceneSpec  # noqa: E402
 from tests.fixtures import (  # noqa: E402
     LVM_NAME,
+    add_closing_version,
     add_synthetic_view_ranker,
     copy_store,
     mustard_view,
@@ -59,16 +60,11 @@ def test_within_view_loss_prefers_lifting_candidates_first():
 @pytest.fixture(scope="module")
 def ranked_store(tmp_path_factory):
     """The tiny lvm as version 2 (a closing check) and version 3 (2 plus a view ranker)."""
-    from service.evaluation.manifest_edit import derive_version
-
     store = copy_store(
         shared_tiny_store(tmp_path_factory), tmp_path_factory.mktemp("ranker") / "store"
     )
 
-    def edit(data):
-        data["ranking"]["closing"] = {"min_fingers": 1, "reach_margin_m": None}
-
-    derive_version(store / LVM_NAME / "1", store / LVM_NAME / "2", edit, changed="ranking.closing")
+    add_closing_version(store)
     model = add_synthetic_view_ranker(store / LVM_NAME / "2", store / LVM_NAME / "3")
     return store, model
 

@@ -73,7 +73,7 @@ FEATURE_NAMES: tuple[str, ...] = GEOMETRY_FEATURES + SCORE_FEATURES
 """The view ranker's inputs, in column order (the manifest's ``ranking.view_ranker.features``
 must equal this)."""
 
-_DOWN_IN_CAMERA = np.array([0.0, -1.0, 0.0])
+_UP_IN_CAMERA = np.array([0.0, -1.0, 0.0])
 
 
 def geometry_features(
@@ -93,7 +93,7 @@ def geometry_features(
     rotations, translations = palm_poses[:, :3, :3], palm_poses[:, :3, 3]
     touching = np.isfinite(closure_rad)
     closure = np.where(touching, closure_rad, UNTOUCHED_CLOSURE_RAD)
-    up = _DOWN_IN_CAMERA if scene.plane is None else scene.plane.normal
+    up = _UP_IN_CAMERA if scene.plane is None else scene.plane.normal
     up = up / np.linalg.norm(up)
     heights = cloud @ up
     centres = grasp_centres(rotations, translations)

@@ -335,6 +335,8 @@ class ModelManifest(_Block):
                 raise ValueError(
                     "ranking.view_ranker: needs ranking.closing (it reads its verdict)"
                 )
+            if "evaluator" not in self.graphs:
+                raise ValueError("ranking.view_ranker: needs an evaluator (it reads its logit)")
             if ranker.graph not in self.graphs:
                 raise ValueError(f"ranking.view_ranker.graph: no graph {ranker.graph!r}")
             if self.graphs[ranker.graph].width("features") != len(ranker.features):

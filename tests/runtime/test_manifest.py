@@ -136,3 +136,40 @@ def test_missing_and_unreadable_manifest(tmp_path):
     (tmp_path / MANIFEST_FILE).write_text("{not json")
     with pytest.raises(InvalidInput, match=f"{MANIFEST_FILE}: unreadable"):
         load_manifest(tmp_path)
+
+
+def _with_view_ranker(raw, *, closing=True, width=25, graph="view_ranker"):
+    """The tiny lvm's manifest with a view ranker graph and entry (file hash borrowed)."""
+    data = copy.deepcopy(raw)
+    data["files"]["view_ranker.onnx"] = "0" * 64
+    data["graphs"]["view_ranker"] = {
+        "file": "view_ranker.onnx",
+        "description": "test",
+        "inputs": [{"name": "features", "shape": ["batch", width], "dtype": "float32"}],
+        "outputs": [{"name": "score", "shape": ["batch"], "dtype": "float32"}],
+    }
+    if closing:
+        data["ranking"]["closing"] = {"min_fingers": 4, "reach_margin_m": 0.01}
+    names = [f"f{i}" for i in range(25)]
+    data["ranking"]["view_ranker"] = {
+        "graph": graph, "features": names, "hidden": 8, "l2": 0.0, "steps": 1, "lr": 0.01,
+        "seed": 0,
+    }  # fmt: skip
+    return data
+
+
+def test_a_view_ranker_entry_is_checked_against_its_graph(raw):
+    manifest = parse_manifest(_with_view_ranker(raw))
+    assert manifest.ranking.view_ranker is not None
+    assert manifest.ranking.view_ranker.features[0] == "f0"
+    for data, fragment in (
+        (_with_view_ranker(raw, closing=False), "needs ranking.closing"),
+        (_with_view_ranker(raw, width=24), "differs from the graph's width"),
+        (_with_view_ranker(raw, graph="missing"), "no graph 'missing'"),
+    ):
+        with pytest.raises(InvalidInput, match=fragment):
+            parse_manifest(data)
+    without_evaluator = _with_view_ranker(raw)
+    del without_evaluator["graphs"]["evaluator"]
+    with pytest.raises(InvalidInput, match="needs an evaluator"):
+        parse_manifest(without_evaluator)

@@ -317,6 +317,20 @@ class CollisionScene:
             "kdtree", lambda: cKDTree(cloud, balanced_tree=False, compact_nodes=False)
         )
 
+    def cloud_only(self) -> CollisionScene:
+        """The same cloud and radius without the plane, boxes and meshes (built once; it
+        shares this scene's KD-tree and bounds). Requires a cloud."""
+        assert self.cloud is not None
+
+        def build() -> CollisionScene:
+            only = CollisionScene(cloud=self.cloud, cloud_radius=self.cloud_radius)
+            only._cache["kdtree"] = self.kdtree()
+            only._cache["bounds"] = self.bounds()
+            return only
+
+        scene: CollisionScene = self._cached("cloud_only", build)
+        return scene
+
     def octree(self) -> Any:
         """The cloud as an ``fcl.CollisionObject`` wrapping an ``fcl.OcTree`` (built once)."""
         assert self.cloud is not None

@@ -501,3 +501,17 @@ def test_hand_level_validates_arguments():
         "joints15",
         lambda: check_hand_collisions(pose()[None], np.zeros((1, 14)), scene),
     )
+
+
+def test_a_cloud_only_scene_shares_the_cloud_and_its_tree():
+    from service.pipeline.collision import CollisionScene, SupportPlane
+
+    cloud = np.random.default_rng(0).normal(size=(50, 3))
+    scene = CollisionScene(
+        cloud=cloud, cloud_radius=0.004, plane=SupportPlane(normal=np.array([0.0, 0.0, 1.0]))
+    )
+    only = scene.cloud_only()
+    assert only is scene.cloud_only()  # built once
+    assert only.plane is None and not only.boxes and not only.meshes
+    assert only.cloud_radius == 0.004 and np.array_equal(only.cloud, scene.cloud)
+    assert only.kdtree() is scene.kdtree()

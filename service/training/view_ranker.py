@@ -139,7 +139,7 @@ class ViewRanker(nn.Module):
 def _padded(trials: Sequence[Trial]) -> tuple[Tensor, Tensor, Tensor]:
     """(T, K, F) features, (T, K) lift labels and (T, K) validity mask, zero-padded."""
     width = max(len(t.lifted) for t in trials)
-    features = np.zeros((len(trials), width, len(FEATURE_NAMES)), dtype=np.float32)
+    features = np.zeros((len(trials), width, trials[0].features.shape[1]), dtype=np.float32)
     lifted = np.zeros((len(trials), width), dtype=np.float32)
     valid = np.zeros((len(trials), width), dtype=bool)
     for i, trial in enumerate(trials):

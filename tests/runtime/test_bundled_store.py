@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "9"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "1")} <= names
+    assert {("ffhflow-lvm", "9"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "4")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 

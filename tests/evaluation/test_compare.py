@@ -532,3 +532,19 @@ def test_the_documented_view_ranker_numbers():
     assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (101, 59)
     rates, _ = compare([cvae3, v9], "ffhflow-lvm@9", "ffhnet-cvae@3")
     assert _counts(rates, "similar") == (144, 115, 58, 29)
+
+
+def test_the_documented_ranked_cvae_numbers():
+    """docs/evaluation.md "The view ranker": the cVAE with its own view ranker (ffhnet-cvae/4)
+    against the plain cVAE and against lvm/9, on the same 640 scenes."""
+    v3, v9, cvae4 = _committed(
+        "eval_v3_t20.json.gz", "eval_v9_t20.json.gz", "eval_cvae4_view_ranker_t20.json.gz"
+    )
+    rates, _ = compare([v3, cvae4], "ffhnet-cvae@4", "ffhnet-cvae")
+    assert _counts(rates, "similar") == (147, 111, 65, 29)  # 61.3 % against 46.2 %
+    assert _counts(rates, "novel (split)")[:2] == (149, 85)  # 37.2 % against 21.2 %
+    rates, _ = compare([cvae4, v9], "ffhflow-lvm@9", "ffhnet-cvae@4")
+    assert _counts(rates, "similar") == (144, 147, 38, 41)
+    by_group = {r.group: r for r in rates}
+    assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (57, 79)
+    assert round(by_group["novel (split)"].p_value, 3) == 0.071

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.closing_rule import collect, passes, served
+from benchmarks.closing_rule import add_run_arguments, collect_runs, passes, served
 from benchmarks.ranking_headroom import print_rates
 from service.geometry.grasps import GraspBatch
 from service.hand.kinematics import collision_shape_poses
@@ -137,11 +137,8 @@ def rows(top: int) -> list[tuple[str, Any]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("results", type=Path, nargs="+", help="label-free runs of --method")
-    parser.add_argument("--method", required=True)
+    add_run_arguments(parser)
     parser.add_argument("--top", type=int, default=20)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
     parser.add_argument("--save", type=Path, default=None, help="write the features here")
     parser.add_argument("--load", type=Path, default=None, help="read saved features")
     args = parser.parse_args(argv)
@@ -149,14 +146,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         saved = json.loads(args.load.read_text())
         sets, by_set = saved["sets"], saved["trials"]
     else:
-        by_set, sets = {}, []
-        for path in args.results:
-            trials, run_sets = collect(
-                path, args.method, args.workers, args.objects_root, completion_features
-            )
-            for trial in trials:
-                by_set.setdefault(trial["set"], []).append(trial)
-            sets += [s for s in run_sets if s not in sets]
+        by_set, sets = collect_runs(
+            args.results, args.method, args.workers, args.objects_root, completion_features
+        )
     if args.save is not None:
         args.save.write_text(json.dumps({"sets": sets, "trials": by_set}))
     for fraction in DEPTH_FRACTIONS:

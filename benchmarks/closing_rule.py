@@ -188,6 +188,33 @@ def collect(
     return trials, _sets(run["records"])
 
 
+def collect_runs(
+    results: Sequence[Path],
+    method: str,
+    workers: int,
+    objects_root: Path,
+    extra: Extra | None = None,
+) -> tuple[dict[str, list[dict[str, Any]]], list[str]]:
+    """:func:`collect` over several runs: every trial by set, and the sets in report order."""
+    by_set: dict[str, list[dict[str, Any]]] = {}
+    sets: list[str] = []
+    for path in results:
+        trials, run_sets = collect(path, method, workers, objects_root, extra)
+        for trial in trials:
+            by_set.setdefault(trial["set"], []).append(trial)
+        sets += [s for s in run_sets if s not in sets]
+    return by_set, sets
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of a script that reads label-free runs: the runs, the method, the
+    workers and the objects' folder."""
+    parser.add_argument("results", type=Path, nargs="*", help="label-free runs of --method")
+    parser.add_argument("--method", default="ffhflow-lvm@7")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+
+
 def passes(trial: Mapping[str, Any], rule: ClosingRule) -> np.ndarray:
     """(F,) bool: the trial's candidates that pass ``rule`` (the reach test skipped where the
     height is unknown, as in :func:`service.pipeline.closing.check_closing`)."""
@@ -238,22 +265,13 @@ def touch_rates(trials: Sequence[Mapping[str, Any]]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("results", type=Path, nargs="+", help="label-free runs of --method")
-    parser.add_argument("--method", required=True)
+    add_run_arguments(parser)
     parser.add_argument("--top", type=int, default=20)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
     parser.add_argument(
         "--save", type=Path, default=None, help="also write every trial's check here (JSON)"
     )
     args = parser.parse_args(argv)
-    by_set: dict[str, list[dict[str, Any]]] = {}
-    sets: list[str] = []
-    for path in args.results:
-        trials, run_sets = collect(path, args.method, args.workers, args.objects_root)
-        for trial in trials:
-            by_set.setdefault(trial["set"], []).append(trial)
-        sets += [s for s in run_sets if s not in sets]
+    by_set, sets = collect_runs(args.results, args.method, args.workers, args.objects_root)
     if args.save is not None:
         args.save.write_text(json.dumps({"sets": sets, "trials": by_set}))
     unmatched = sum(t.get("unmatched", 0) for ts in by_set.values() for t in ts)

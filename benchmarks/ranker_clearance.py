@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.closing_rule import collect
+from benchmarks.closing_rule import add_run_arguments, collect_runs
 from service.geometry.grasps import GraspBatch
 from service.hand.kinematics import collision_shape_poses
 from service.hand.urdf import collision_shapes
@@ -72,20 +72,16 @@ def _trials(saved: Mapping[str, Any], name: str, clearance: bool) -> list[vr.Tri
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("results", type=Path, nargs="*", help="label-free runs of lvm/7")
+    add_run_arguments(parser)
     parser.add_argument("--save", type=Path, default=None)
     parser.add_argument("--load", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.load is not None:
         saved = json.loads(args.load.read_text())
     else:
-        by_set: dict[str, list[dict[str, Any]]] = {}
-        for path in args.results:
-            trials, _ = collect(
-                path, "ffhflow-lvm@7", 2, Path("data/objects"), features_and_clearance
-            )
-            for trial in trials:
-                by_set.setdefault(trial["set"], []).append(trial)
+        by_set, _ = collect_runs(
+            args.results, args.method, args.workers, args.objects_root, features_and_clearance
+        )
         saved = {"trials": by_set}
         if args.save is not None:
             args.save.write_text(json.dumps(saved))

@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmarks.closing_rule import collect
+from benchmarks.closing_rule import add_run_arguments, collect_runs
 from service.geometry.bps import sha256_file
 from service.geometry.grasps import GraspBatch
 from service.pipeline.closing import closing_contacts
@@ -39,19 +39,12 @@ def geometry(grasps: GraspBatch, scene: CollisionScene) -> Mapping[str, Sequence
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("results", type=Path, nargs="+", help="label-free runs of --method")
-    parser.add_argument("--method", required=True)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    add_run_arguments(parser)
     parser.add_argument("--save", type=Path, required=True)
     args = parser.parse_args(argv)
-    by_set: dict[str, list[dict[str, Any]]] = {}
-    sets: list[str] = []
-    for path in args.results:
-        trials, run_sets = collect(path, args.method, args.workers, args.objects_root, geometry)
-        for trial in trials:
-            by_set.setdefault(trial["set"], []).append(trial)
-        sets += [s for s in run_sets if s not in sets]
+    by_set, sets = collect_runs(
+        args.results, args.method, args.workers, args.objects_root, geometry
+    )
     sources = [{"path": str(p), "sha256": sha256_file(p)} for p in args.results]
     args.save.write_text(
         json.dumps(

@@ -24,11 +24,8 @@ grasp centre is well above the object's top closes its fingers over the top edge
 moves the grasps that pass ahead of those that do not, keeping the score order within each
 group.
 
-The sweep is one batched call of :func:`~service.pipeline.collision.check_collisions` per
-finger, against the cloud alone, with that finger's moving links only, and only for the
-(step, grasp) placements whose links come within reach of a cloud point (a ball test on the
-cloud's KD-tree, exact as a filter): the same contacts as checking every placement, 1.4x
-faster on the benchmark's scenes.
+Everything is one batched call of :func:`~service.pipeline.collision.check_collisions` with
+the moving finger links only (N grasps x S steps placements of 15 shapes).
 """
 
 from __future__ import annotations
@@ -43,7 +40,7 @@ from service.hand.joints import FINGERS, JOINT_NAMES_15, UPPER_15, check_joint_l
 from service.hand.kinematics import collision_shape_poses
 from service.hand.shapes import CollisionShape
 from service.hand.urdf import collision_shapes
-from service.pipeline.collision import CollisionScene, check_collisions
+from service.pipeline.collision import CLOUD_PART, CollisionScene, check_collisions
 from service.typed import BoolArray, Float64Array
 from service.validation import as_finite_array
 
@@ -140,42 +137,18 @@ def closing_contacts(
         return ClosingContacts(closure_rad=closure)
     closed = closing_joints(joints, tuple(float(s) for s in steps)).reshape(-1, 15)
     shapes, columns = _finger_shapes()
-    # (S, N, 15, 4, 4): placement (step, grasp) of every moving finger shape. Only those move
-    # while closing (15 of the hand's 23 shapes); the collision check cleared the rest.
     poses = collision_shape_poses(np.tile(palms, (len(steps), 1, 1)), closed)[:, columns]
-    poses = poses.reshape(len(steps), count, len(columns), 4, 4)
-    cloud_scene = scene.cloud_only()  # a finger meeting the table is not holding the object
-    finger_of_shape = np.array([_FINGER_OF_LINK[shape.link] for shape in shapes])
-    for finger in range(len(FINGERS)):
-        own = np.flatnonzero(finger_of_shape == finger)
-        finger_shapes = [shapes[i] for i in own]
-        finger_poses = poses[:, :, own]  # (S, N, L, 4, 4)
-        step, grasp = np.nonzero(_may_touch(finger_poses, finger_shapes, cloud_scene))
-        if len(step) == 0:
-            continue
-        hits = check_collisions(
-            finger_shapes, finger_poses[step, grasp], cloud_scene, report_links=False
-        ).in_collision
-        # Placements in step-major order: walking them backwards leaves each grasp's
-        # earliest touching step.
-        for s_index, g_index in zip(step[hits][::-1], grasp[hits][::-1], strict=True):
-            closure[g_index, finger] = steps[s_index]
+    # Only the moving finger links are checked (15 of the hand's 23 shapes): the palm and the
+    # finger bases do not move while closing, and the collision check already cleared them.
+    result = check_collisions(shapes, poses, scene, report_links=True)
+    # Placements are step-major: placement p is grasp p % N at step p // N. Walking the steps
+    # backwards leaves each finger's earliest touching step in ``closure``.
+    for placement in range(len(closed) - 1, -1, -1):
+        grasp, step = placement % count, placement // count
+        for link, part in result.contacts[placement]:
+            if part == CLOUD_PART:
+                closure[grasp, _FINGER_OF_LINK[link]] = steps[step]
     return ClosingContacts(closure_rad=closure)
-
-
-def _may_touch(
-    poses: Float64Array, shapes: list[CollisionShape], scene: CollisionScene
-) -> BoolArray:
-    """(S, N) bool: the placements of one finger's L shapes (``poses`` (S, N, L, 4, 4)) that
-    come near enough to the cloud to touch it: a ball around the placement's shapes holds a
-    cloud point. The others cannot touch (an exact filter: it only saves the full check)."""
-    centres = poses[..., :3, 3]  # (S, N, L, 3)
-    middle = centres.mean(axis=2)  # (S, N, 3)
-    spread = np.linalg.norm(centres - middle[:, :, None], axis=-1).max(axis=2)
-    reach = spread + max(shape.bounding_radius for shape in shapes) + scene.cloud_radius
-    nearest, _ = scene.kdtree().query(middle.reshape(-1, 3), k=1)
-    near: BoolArray = nearest.reshape(reach.shape) <= reach
-    return near
 
 
 @dataclass(frozen=True)

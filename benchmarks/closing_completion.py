@@ -14,7 +14,7 @@ records, for each k:
   object's probable back).
 
 Each rule then orders the candidates as the pipeline would, and the protocol's outcome is
-read off the run's labels (as in ``closing_rule.py``). Run (about 8 min for 750 + 640 scenes):
+read off the run's labels (as in ``closing_rule.py``). Run (4 min 45 s for 750 + 640 scenes):
 
     python -m benchmarks.closing_completion results/eval_v7_train150_label_free_t5.json.gz \\
         results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7

@@ -218,11 +218,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
 def passes(trial: Mapping[str, Any], rule: ClosingRule) -> np.ndarray:
     """(F,) bool: the trial's candidates that pass ``rule`` (the reach test skipped where the
     height is unknown, as in :func:`service.pipeline.closing.check_closing`)."""
-    ok = np.asarray(trial["fingers"], dtype=int) >= rule.min_fingers
-    if rule.reach_margin_m is not None:
-        above = np.array([math.nan if a is None else a for a in trial["above_top_m"]], float)
-        ok &= ~(above > rule.reach_margin_m)
-    return ok
+    return rule.passes(trial["fingers"], trial["above_top_m"])
 
 
 def served(trials: Sequence[Mapping[str, Any]], score: Any, top: int = 20) -> float:

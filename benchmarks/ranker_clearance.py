@@ -7,7 +7,7 @@ features: the clearance and its logarithm. Then lvm/9's fit (hidden 32, L2 1e-3,
 is cross-validated on the train views and scored on the test sets, against the served
 features alone.
 
-Run (about 25 min on 2 cores for the features, seconds for the fits;
+Run (36 min for the features at low priority beside another 2-worker run, seconds for the fits;
 ``docs/evaluation.md``, "The view ranker"):
 
     python -m benchmarks.ranker_clearance results/eval_v7_train150_label_free_t5.json.gz \\

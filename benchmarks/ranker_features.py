@@ -5,7 +5,7 @@ plane, the grasp): the closing check's per-finger closure angles (:mod:`service.
 the grasp centre's height above the observed top, how much of the observed cloud lies inside
 the hand's grasp region (in ``palm_link``), and the approach direction relative to the table
 and to the camera. ``ranker_fit.py`` fits rankers on the train scenes and scores them on the
-benchmark's sets. Run (about 6 min for 750 + 640 scenes):
+benchmark's sets. Run (5 min 8 s for 750 + 640 scenes):
 
     python -m benchmarks.ranker_features results/eval_v7_train150_label_free_t5.json.gz \\
         results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7 --save data/features.json

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -62,10 +62,16 @@ def rewrite_manifest(directory: Path, edit: Callable[[dict[str, Any]], None]) ->
 
 
 def derive_version(
-    source: Path, target: Path, edit: Callable[[dict[str, Any]], None], *, changed: str
+    source: Path,
+    target: Path,
+    edit: Callable[[dict[str, Any]], None],
+    *,
+    changed: str,
+    added: Mapping[str, Path] | None = None,
 ) -> Path:
     """A new model version ``target`` (``<store>/<name>/<version>``) that is ``source`` with
-    one manifest block edited.
+    one manifest block edited (and, with ``added``, new files: name -> path, copied in; the
+    edit lists them in ``files`` and ``derived_from.added``).
 
     Every listed file is verified against the source manifest and copied byte for byte (git
     stores it once); the manifest gets the new version, a ``derived_from`` entry (the source
@@ -104,6 +110,8 @@ def derive_version(
     try:
         for name in manifest.files:
             shutil.copyfile(source / name, staging / name)
+        for name, path in (added or {}).items():
+            shutil.copyfile(path, staging / name)
         (staging / MANIFEST_FILE).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
         verify_files(staging, derived)
         os.replace(staging, target)

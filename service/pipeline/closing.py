@@ -174,6 +174,19 @@ class ClosingRule:
         if self.reach_margin_m is not None and not np.isfinite(self.reach_margin_m):
             raise InvalidInput("reach_margin_m: must be finite or None", field="reach_margin_m")
 
+    def passes(self, fingers: object, above_top_m: object) -> BoolArray:
+        """(K,) bool: grasps with ``fingers`` (K,) touching fingers and the grasp centre
+        ``above_top_m`` (K,) [m] above the observed top (NaN or None = unknown: the reach
+        test is skipped, not failed) that meet the rule."""
+        ok: BoolArray = np.asarray(fingers, dtype=int) >= self.min_fingers
+        if self.reach_margin_m is not None:
+            above = np.array(
+                [np.nan if a is None else a for a in np.asarray(above_top_m, dtype=object)],
+                dtype=float,
+            )
+            ok &= ~(above > self.reach_margin_m)
+        return ok
+
 
 @dataclass(frozen=True, eq=False)
 class ClosingCheck:
@@ -254,10 +267,8 @@ def check_closing(
             centres = grasp_centres(palm_poses[free, :3, :3], palm_poses[free, :3, 3])
             above[free] = centres @ up - top
     touching: BoolArray = np.isfinite(closure)
-    passes = checked & (touching.sum(axis=1) >= rule.min_fingers)
-    if rule.reach_margin_m is not None:
-        # without a plane ``above`` is NaN: the reach test is skipped, not failed
-        passes &= ~(above > rule.reach_margin_m)
+    # without a plane ``above`` is NaN: the reach test is skipped, not failed
+    passes = checked & rule.passes(touching.sum(axis=1), above)
     return ClosingCheck(
         checked=checked,
         touching=touching,

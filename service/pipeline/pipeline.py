@@ -703,7 +703,7 @@ class GraspPipeline:
                 best.as_matrices(),
                 scene,
                 probability[order],
-                np.nan_to_num(ranked.grasp_log_prob[order], nan=0.0),
+                ranked.grasp_log_prob[order],  # NaN (the cVAE) counts as 0 there
             )
             out = self.graphs.run(self.view_ranker.graph, {"features": features})["score"]
             score[check.checked] = out.astype(np.float64)

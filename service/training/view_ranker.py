@@ -20,9 +20,8 @@ then one hidden tanh layer (or none: a linear scorer). Exported as the ``view_ra
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 import json
-import shutil
+import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from service.geometry.bps import sha256_file
 from service.pipeline.closing import ClosingRule
 from service.pipeline.view_ranking import (
     FEATURE_NAMES,
@@ -45,8 +45,6 @@ from service.training.export import (
     OPSET,
     GraphSpec,
     TensorSpec,
-    _checked_source,
-    _file_hashes,
     check_graph,
     export_graph,
 )
@@ -97,11 +95,7 @@ def trial_from_record(record: Mapping[str, Any], rule: ClosingRule) -> Trial:
         raise ValueError(
             f"features: {geometry.shape[1]} columns, expected {len(GEOMETRY_FEATURES)}"
         )
-    fingers = np.asarray(record["fingers"], dtype=int)
-    above = np.array([np.nan if a is None else a for a in record["above_top_m"]], dtype=float)
-    passes = fingers >= rule.min_fingers
-    if rule.reach_margin_m is not None:
-        passes &= ~(above > rule.reach_margin_m)
+    passes = rule.passes(record["fingers"], record["above_top_m"])
     features = view_features(geometry, record["evaluator"], record["grasp_ll"], passes)
     return Trial(features=features, labels=tuple(labels))
 
@@ -248,62 +242,53 @@ def add_view_ranker(
     opset: int = OPSET,
 ) -> dict[str, Any]:
     """A new model version ``out_dir``: ``source_dir``'s files byte for byte plus the
-    ``view_ranker`` graph, and ``ranking.view_ranker`` in the manifest.
+    ``view_ranker`` graph, and ``ranking.view_ranker`` in the manifest
+    (:func:`service.evaluation.manifest_edit.derive_version`, which validates the manifest
+    and verifies every file before the version appears).
 
     Raises:
-        ValueError: The source has no closing check (the ranker reads its verdict), a
-            source file fails its checksum, or ``out_dir`` exists or is the source.
+        FileExistsError: ``out_dir`` exists (versions are immutable).
+        ValueError: The source has no closing check (the ranker reads its verdict).
+        ModelLoadError: A source file fails its checksum.
+        InvalidInput: The new manifest does not validate, or ``out_dir`` is not a version
+            folder of the source's model.
         RuntimeError: The exported graph fails verification.
     """
+    from service.evaluation.manifest_edit import derive_version
+
     source, out = Path(source_dir), Path(out_dir)
-    manifest = _checked_source(source, out)
-    if manifest.get("ranking", {}).get("closing") is None:
-        raise ValueError("source_dir: the model has no ranking.closing, which the ranker reads")
     if out.exists():
         raise FileExistsError(f"{out} exists (versions are immutable)")
+    if json.loads((source / MANIFEST_FILE).read_text())["ranking"].get("closing") is None:
+        raise ValueError("source_dir: the model has no ranking.closing, which the ranker reads")
     spec = graph_spec(model)
-    staging = out.with_name(f".{out.name}.tmp")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    try:
-        for name in manifest["files"]:
-            shutil.copyfile(source / name, staging / name)
-        export_graph(spec, staging / spec.file, opset=opset)
-        check_graph(spec, staging / spec.file)
-        raw = (source / MANIFEST_FILE).read_bytes()
-        manifest.update(
-            name=out.parent.name,
-            version=out.name,
-            created_utc=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-            derived_from={
-                "version": f"{source.parent.name}/{source.name}",
-                "manifest_sha256": hashlib.sha256(raw).hexdigest(),
-                "replaced": [],
-                "added": [spec.name],  # a new graph: its file is the only new one
-                "changed": ["ranking.view_ranker"],
-            },
-        )
-        manifest["graphs"][spec.name] = {
-            "file": spec.file,
-            "description": spec.description,
-            "inputs": [t.to_dict() for t in spec.inputs],
-            "outputs": [t.to_dict() for t in spec.outputs],
-        }
-        manifest["ranking"]["view_ranker"] = {
-            "graph": spec.name,
-            "features": list(FEATURE_NAMES),
-            "hidden": config.hidden,
-            "l2": config.l2,
-            "steps": config.steps,
-            "lr": config.lr,
-            "seed": config.seed,
-            "training": dict(training),
-        }
-        manifest["exporter"]["view_ranker"] = {"torch": torch.__version__, "opset": opset}
-        manifest["files"] = _file_hashes(staging)
-        (staging / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
-        staging.rename(out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    with tempfile.TemporaryDirectory() as scratch:
+        graph = Path(scratch) / spec.file
+        export_graph(spec, graph, opset=opset)
+        check_graph(spec, graph)
+
+        def edit(data: dict[str, Any]) -> None:
+            data["created_utc"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+            data["derived_from"]["added"] = [spec.name]  # a new graph: its file is the new one
+            data["files"][spec.file] = sha256_file(graph)
+            data["graphs"][spec.name] = {
+                "file": spec.file,
+                "description": spec.description,
+                "inputs": [t.to_dict() for t in spec.inputs],
+                "outputs": [t.to_dict() for t in spec.outputs],
+            }
+            data["ranking"]["view_ranker"] = {
+                "graph": spec.name,
+                "features": list(FEATURE_NAMES),
+                "hidden": config.hidden,
+                "l2": config.l2,
+                "steps": config.steps,
+                "lr": config.lr,
+                "seed": config.seed,
+                "training": dict(training),
+            }
+            data["exporter"]["view_ranker"] = {"torch": torch.__version__, "opset": opset}
+
+        derive_version(source, out, edit, changed="ranking.view_ranker", added={spec.file: graph})
+    manifest: dict[str, Any] = json.loads((out / MANIFEST_FILE).read_text())
     return manifest

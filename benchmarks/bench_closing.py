@@ -1,8 +1,8 @@
-"""Benchmark: what the closing check and the view ranker cost, lvm/7 (neither) against lvm/8
-(the check) and lvm/9 (the check and the ranker) in one run.
+"""Benchmark: what the closing check, the view ranker and the shape bank cost, lvm/7 (none)
+against lvm/8 (the check), lvm/9 (the check and the ranker) and lvm/10 (all three) in one run.
 
 The versions of the bundled store (the same generator graphs; lvm/8 adds ``ranking.closing``,
-lvm/9 also ``ranking.view_ranker`` and its graph) serve
+lvm/9 also ``ranking.view_ranker`` and its graph, lvm/10 also ``uncertainty.shape_bank``) serve
 ``GraspPipeline.generate`` (100 samples, the table and the cloud as the scene) on the
 benchmark's own scenes (``eval-sim``'s: each YCB object of ``tests/testdata/ycb`` settled at
 a random yaw on the table, one rendered camera), alternating versions request by request with
@@ -11,7 +11,7 @@ p50 / p99 of the collision, closing and view-ranking stages and of the whole cal
 how many of the returned grasps the check prefers, as a Markdown table with the machine it
 ran on.
 
-    python -m benchmarks.bench_closing [--scenes 2] [--repeats 5] [--versions 7 8 9]
+    python -m benchmarks.bench_closing [--scenes 2] [--repeats 5] [--versions 7 8 9 10]
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from service.evaluation.runner import cpu_model
 from service.runtime.model_store import ModelStore
 from service.types import GenerateRequest
 
-VERSIONS = ("7", "8", "9")
+VERSIONS = ("7", "8", "9", "10")
 MODES = (False, True)
 
 
@@ -52,7 +52,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     pipelines = {v: store.get("ffhflow-lvm", v)[1] for v in versions}
     scenes = ycb_scenes(args.scenes)
     rows = {
-        (v, m): {"collision": [], "closing": [], "view_rank": [], "total": [], "preferred": []}
+        (v, m): {
+            "collision": [],
+            "closing": [],
+            "view_rank": [],
+            "novelty": [],
+            "total": [],
+            "preferred": [],
+        }  # fmt: skip
         for v in versions
         for m in MODES
     }
@@ -73,8 +80,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if result.closing is not None:
                         row["closing"].append(result.timings_ms["closing"])
                         row["preferred"].append(float(result.closing.passes.sum()))
-                    if "view_rank" in result.timings_ms:
-                        row["view_rank"].append(result.timings_ms["view_rank"])
+                    for stage in ("view_rank", "novelty"):
+                        if stage in result.timings_ms:
+                            row[stage].append(result.timings_ms[stage])
                     row["total"].append(sum(result.timings_ms.values()))
     for trial in scenes:
         trial.close()
@@ -87,14 +95,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(
         "| version | collision_free_only | collision p50 / p99 [ms] | closing p50 / p99 [ms] "
-        "| view_rank p50 / p99 [ms] | total p50 / p99 [ms] | preferred among the 20 (mean) |"
+        "| view_rank p50 / p99 [ms] | novelty p50 / p99 [ms] | total p50 / p99 [ms] "
+        "| preferred among the 20 (mean) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for (version, mode), row in rows.items():
         preferred = f"{np.mean(row['preferred']):.1f}" if row["preferred"] else "–"
         print(
             f"| {version} | {str(mode).lower()} | {_p(row['collision'])} | {_p(row['closing'])} "
-            f"| {_p(row['view_rank'])} | {_p(row['total'])} | {preferred} |"
+            f"| {_p(row['view_rank'])} | {_p(row['novelty'])} | {_p(row['total'])} "
+            f"| {preferred} |"
         )
     return 0
 

@@ -24,6 +24,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "service.training.view_ranker_cli",
         "fit the view ranker on labelled train views and add it to a model version",
     ),
+    "shape-bank": (
+        "service.training.shape_bank",
+        "build a model version's shape bank (novel-shape detection from train views)",
+    ),
     "hand": ("service.hand.cli", "the DLR-HIT II hand model (URDF export, joint tables)"),
     "render": ("service.geometry.render_cli", "render partial point clouds of an object"),
     "sim-worker": ("service.sim.worker_cli", "run the PyBullet sim worker on the job queue"),

@@ -7,6 +7,7 @@ or the runtimes. Poses are in metres; every pose batch carries its ``frame_id``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -90,18 +91,30 @@ class GenerateRequest:
 
 @dataclass(frozen=True)
 class ObjectUncertainty:
-    """Object-level uncertainty from the Prior Flow.
+    """Object-level uncertainty: the Prior Flow's likelihood and the shape bank's distance.
 
     Attributes:
         prior_log_likelihood: Mean log p(z | x) over the sampled latents (higher = more
-            familiar shape); comparable only within one model version.
+            familiar shape, per the paper); comparable only within one model version.
         ood_percentile: Where it falls among in-distribution validation objects [0, 100].
-        out_of_distribution: True when below the model's OOD threshold percentile.
+        out_of_distribution: True when the object is flagged novel: by the shape bank when
+            the model has one (``ood_source == "shape_bank"``), else below the Prior Flow's
+            OOD threshold percentile (``"prior_flow"``); never without either (``"none"``).
+        shape_distance_m: RMS difference [m] between the cloud's BPS code and the nearest
+            training view's (``service.pipeline.novelty``; higher = more novel); NaN
+            without a shape bank.
+        shape_percentile: Where that distance falls among familiar views [0, 100] (higher =
+            more novel); NaN without a shape bank.
+        ood_source: ``shape_bank``, ``prior_flow`` or ``none``: what set
+            ``out_of_distribution``.
     """
 
     prior_log_likelihood: float
     ood_percentile: float
     out_of_distribution: bool
+    shape_distance_m: float = math.nan
+    shape_percentile: float = math.nan
+    ood_source: str = "prior_flow"
 
 
 @dataclass(frozen=True)
@@ -250,6 +263,9 @@ class ModelInfo:
     """Whether the version has a view ranker (manifest ``ranking.view_ranker``): it serves
     the collision-free grasps in the ranker's order and reports each one's score
     (``GraspScores.view_rank``)."""
+    shape_bank: bool = False
+    """Whether the version has a shape bank (manifest ``uncertainty.shape_bank``): it reports
+    ``ObjectUncertainty.shape_distance_m`` and sets the OOD flag from it."""
 
 
 @dataclass(frozen=True)
@@ -263,6 +279,10 @@ class UncertaintyCalibration:
         object_log_prob: (P,) Prior Flow log-likelihood at those percentiles, or empty.
         view_log_prob: (P,) Grasp Flow log-likelihood at those percentiles, or empty.
         ood_threshold_percentile: Objects below it are flagged out of distribution.
+        shape_percentiles: (S,) increasing percentiles of the shape bank's curve, or empty.
+        shape_distance_m: (S,) familiar views' shape distances [m] at them, or empty.
+        shape_ood_threshold_percentile: Shapes above it are flagged novel (None without a
+            shape bank).
     """
 
     placeholder: bool
@@ -270,6 +290,9 @@ class UncertaintyCalibration:
     object_log_prob: tuple[float, ...]
     view_log_prob: tuple[float, ...]
     ood_threshold_percentile: float
+    shape_percentiles: tuple[float, ...] = ()
+    shape_distance_m: tuple[float, ...] = ()
+    shape_ood_threshold_percentile: float | None = None
 
 
 class GraspPipelineProtocol(Protocol):

@@ -253,3 +253,47 @@ def add_synthetic_view_ranker(source: Path, out: Path, *, views: int = 20, seed:
         model, source, out, config=config, training={"note": "synthetic views (test)"}
     )
     return model
+
+
+def box_cloud(
+    half_extents: Sequence[float], *, num_points: int = 3000, seed: int = 0
+) -> np.ndarray:
+    """(N, 3) float32 points on the surface of an axis-aligned box centred at (0, 0, 0.6)."""
+    rng = np.random.default_rng(seed)
+    half = np.asarray(half_extents, dtype=np.float64)
+    points = rng.uniform(-half, half, size=(num_points, 3))
+    axis = rng.integers(3, size=num_points)
+    points[np.arange(num_points), axis] = half[axis] * rng.choice([-1.0, 1.0], size=num_points)
+    return (points + np.array([0.0, 0.0, 0.6])).astype(np.float32)
+
+
+def add_shape_bank_version(source: Path, out: Path, *, dims: int = 8) -> Path:
+    """Version ``out``: ``source`` plus a shape bank (:mod:`service.training.shape_bank`)
+    of real BPS codes of spheres of radius 3-6 cm (8 objects, 3 noisy views each), encoded
+    with ``source``'s own basis. A sphere of that size is then familiar, a long thin box
+    novel. Needs no torch."""
+    from service.evaluation.calibration import PERCENTILES
+    from service.geometry.bps import BpsEncoder, load_basis
+    from service.pipeline.encoding import encode_cloud
+    from service.runtime.manifest import load_manifest
+    from service.training import shape_bank as sb
+
+    manifest = load_manifest(source)
+    encoder = BpsEncoder(load_basis(source / manifest.bps.file), voxel_size=manifest.bps.voxel_size)
+    codes, ids = [], []
+    for index, radius in enumerate(np.linspace(0.03, 0.06, 8)):
+        for view in range(3):
+            cloud = sphere_cloud(radius=float(radius), seed=10 * index + view)
+            codes.append(encode_cloud(cloud, encoder).bps.reshape(-1))
+            ids.append(f"sphere_{index}")
+    views = sb.BankViews(bps=np.stack(codes).astype(np.float32), objects=np.array(ids))
+    sb.add_shape_bank(
+        sb.fit_bank(views, dims=dims),
+        source,
+        out,
+        percentiles=PERCENTILES,
+        ood_threshold_percentile=95.0,
+        objects=8,
+        training={"note": "synthetic spheres (test)"},
+    )
+    return out

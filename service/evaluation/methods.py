@@ -73,6 +73,11 @@ class Candidates:
         in_collision: (K,) the pipeline's collision flags (table plane + cloud).
         object_log_likelihood: The served object uncertainty (mean log p(z | x)); NaN when
             the method has none.
+        shape_distance_m: The served shape novelty (``service.pipeline.novelty``) [m]; NaN
+            without a shape bank.
+        out_of_distribution: The served OOD flag (None for the heuristic).
+        ood_source: What set it (``shape_bank``, ``prior_flow``, ``none``; None for the
+            heuristic).
         epsilon: The ranking weight used (None without an evaluator fusion).
         ranked_ms: Wall time [ms] to produce the K ranked grasps.
         collision_ms: Wall time [ms] of the collision check.
@@ -92,6 +97,9 @@ class Candidates:
     ranked_ms: float
     collision_ms: float
     closing_ms: float = 0.0
+    shape_distance_m: float = math.nan
+    out_of_distribution: bool | None = None
+    ood_source: str | None = None
 
     def __len__(self) -> int:
         return len(self.grasps)
@@ -211,6 +219,9 @@ class PipelineMethod:
             ranked_ms=wall_ms - collision_ms,
             collision_ms=collision_ms,
             closing_ms=float(result.timings_ms.get("closing", 0.0)),
+            shape_distance_m=float(result.object.shape_distance_m),
+            out_of_distribution=bool(result.object.out_of_distribution),
+            ood_source=str(result.object.ood_source),
         )
 
     def _prior_log_probs(

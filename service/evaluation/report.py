@@ -328,13 +328,27 @@ def _mean_candidate(entry: Mapping[str, Any], field: str) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
+def _flag_rate(records: Sequence[Mapping[str, Any]], method: str, split: str) -> float:
+    """Share [%] of ``split`` trials whose served OOD flag was set (NaN when none recorded)."""
+    flags = [
+        bool(r["methods"][method]["out_of_distribution"])
+        for r in records
+        if r["split"] == split
+        and r.get("methods", {}).get(method, {}).get("out_of_distribution") is not None
+    ]
+    return 100.0 * float(np.mean(flags)) if flags else math.nan
+
+
 def object_uncertainty(data: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
-    """AUROC of novel vs similar from the Prior Flow (and, for comparison, the evaluator)."""
+    """AUROC of novel vs similar from the Prior Flow, the shape bank (where the method has
+    one) and, for comparison, the evaluator; and how often the served OOD flag was set."""
     records = data["records"]
     rows, series = [], {}
     for method in data["method_order"]:
-        values = _per_trial(records, method, "object_log_likelihood")
-        if not values or data["methods"].get(method, {}).get("kind") != "lvm":
+        is_lvm = data["methods"].get(method, {}).get("kind") == "lvm"
+        values = _per_trial(records, method, "object_log_likelihood") if is_lvm else []
+        shapes = _per_trial(records, method, "shape_distance_m")
+        if not values and not shapes:
             continue
         similar = [v for s, v in values if s == SIMILAR]
         novel = [v for s, v in values if s == NOVEL]
@@ -346,23 +360,34 @@ def object_uncertainty(data: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
             ]
             for s in (SIMILAR, NOVEL)
         }
-        # novel is the positive class: lower likelihood / lower evaluator score = more novel
-        prior_auc = auroc([-v for v in novel], [-v for v in similar])
+        # novel is the positive class: lower likelihood / lower evaluator score / a larger
+        # shape distance = more novel
+        prior_auc = auroc([-v for v in novel], [-v for v in similar]) if values else math.nan
         evaluator_auc = auroc([-v for v in evaluator[NOVEL]], [-v for v in evaluator[SIMILAR]])
+        shape_similar = [v for s, v in shapes if s == SIMILAR]
+        shape_novel = [v for s, v in shapes if s == NOVEL]
+        shape_auc = auroc(shape_novel, shape_similar) if shapes else math.nan
         rows.append(
             [
                 f"`{method}`",
-                str(len(similar)),
-                str(len(novel)),
+                str(len(evaluator[SIMILAR])),
+                str(len(evaluator[NOVEL])),
                 _fmt(float(np.mean(similar)) if similar else math.nan, 2),
                 _fmt(float(np.mean(novel)) if novel else math.nan, 2),
                 _fmt(prior_auc, 3),
+                _fmt(shape_auc, 3),
                 _fmt(evaluator_auc, 3),
+                _fmt(_flag_rate(records, method, SIMILAR), 1),
+                _fmt(_flag_rate(records, method, NOVEL), 1),
             ]
         )
         series[method] = {"similar": similar, "novel": novel, "auroc": prior_auc}
+        if shapes:
+            series[method].update(
+                shape_similar=shape_similar, shape_novel=shape_novel, shape_auroc=shape_auc
+            )
     if not rows:
-        return "### Object uncertainty\n\nNo FFHFlow-lvm trials.", series
+        return "### Object uncertainty\n\nNo trials with an object uncertainty.", series
     header = [
         "method",
         "similar trials",
@@ -370,7 +395,10 @@ def object_uncertainty(data: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
         "mean log p(z∣x) similar",
         "mean log p(z∣x) novel",
         "AUROC Prior Flow",
+        "AUROC shape bank",
         "AUROC evaluator (mean p)",
+        "OOD flag similar %",
+        "OOD flag novel %",
     ]
     text = "### Object uncertainty (novel vs similar)\n\n" + _table(header, rows)
     return text, series
@@ -590,15 +618,41 @@ def write_figures(
     files = []
     out_dir.mkdir(parents=True, exist_ok=True)
     for method, series in objects_series.items():
-        figure, axis = plt.subplots(figsize=(5, 3.2))
-        values = series["similar"] + series["novel"]
-        bins = np.linspace(min(values), max(values), 25) if values else 10
-        axis.hist(series["similar"], bins=bins, alpha=0.6, label="similar")
-        axis.hist(series["novel"], bins=bins, alpha=0.6, label="novel")
-        axis.set_xlabel("Prior Flow log p(z∣x) (mean over 100 latents)")
-        axis.set_ylabel("trials")
-        axis.set_title(f"{method}: object uncertainty, AUROC {_fmt(series['auroc'], 3)}")
-        axis.legend()
+        panels = []
+        if series["similar"] or series["novel"]:
+            panels.append(
+                (
+                    series["similar"],
+                    series["novel"],
+                    1.0,
+                    "Prior Flow log p(z∣x) (mean over 100 latents)",
+                    series["auroc"],
+                )
+            )
+        if "shape_similar" in series:
+            panels.append(
+                (
+                    series["shape_similar"],
+                    series["shape_novel"],
+                    1e3,
+                    "shape distance to the nearest train view [mm]",
+                    series["shape_auroc"],
+                )
+            )
+        if not panels:
+            continue  # no similar or novel trial: nothing to tell apart
+        figure, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.2), squeeze=False)
+        for axis, (similar, novel, scale, label, auc) in zip(axes[0], panels, strict=True):
+            similar, novel = [scale * v for v in similar], [scale * v for v in novel]
+            values = similar + novel
+            bins = np.linspace(min(values), max(values), 25) if values else 10
+            axis.hist(similar, bins=bins, alpha=0.6, label="similar")
+            axis.hist(novel, bins=bins, alpha=0.6, label="novel")
+            axis.set_xlabel(label)
+            axis.set_ylabel("trials")
+            axis.set_title(f"AUROC {_fmt(auc, 3)}")
+            axis.legend()
+        figure.suptitle(f"{method}: object uncertainty")
         figure.tight_layout()
         name = f"object_uncertainty_{method}.png"
         figure.savefig(out_dir / name, dpi=120)

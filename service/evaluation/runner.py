@@ -265,6 +265,9 @@ def _method_record(
         "kind": method.kind,
         "epsilon": candidates.epsilon,
         "object_log_likelihood": _number(candidates.object_log_likelihood),
+        "shape_distance_m": _number(candidates.shape_distance_m, 7),
+        "out_of_distribution": candidates.out_of_distribution,
+        "ood_source": candidates.ood_source,
         "candidates": {
             "evaluator_prob": _numbers(candidates.evaluator_prob),
             "grasp_log_likelihood": _numbers(candidates.grasp_log_prob),

@@ -77,6 +77,7 @@ from service.pipeline.collision import (
     check_hand_collisions,
 )
 from service.pipeline.encoding import EncodedCloud, GraphRunner, cloud_feature, encode_cloud
+from service.pipeline.novelty import ShapeBank
 from service.pipeline.view_ranking import FEATURE_NAMES, check_view_features, ranked_order
 from service.typed import Float32Array, Float64Array, IntArray
 from service.types import (
@@ -338,10 +339,11 @@ class GraspPipeline:
         name: Model name reported in results (default the manifest's).
         version: Model version reported in results (default the manifest's).
         settings: Limits and knobs.
+        shape_bank: The version's shape bank (manifest ``uncertainty.shape_bank``), or None.
 
     Raises:
-        InvalidInput: A model kind this pipeline does not serve, or a basis that does not
-            match the manifest.
+        InvalidInput: A model kind this pipeline does not serve, a basis that does not match
+            the manifest, or a shape bank built for another BPS size.
     """
 
     def __init__(
@@ -353,6 +355,7 @@ class GraspPipeline:
         name: str | None = None,
         version: str | None = None,
         settings: PipelineSettings | None = None,
+        shape_bank: ShapeBank | None = None,
     ) -> None:
         if manifest.kind not in SUPPORTED_KINDS:
             raise InvalidInput(
@@ -406,6 +409,13 @@ class GraspPipeline:
                 f"this server computes ({len(FEATURE_NAMES)} in service.pipeline.view_ranking)",
                 field="ranking.view_ranker.features",
             )
+        if shape_bank is not None and shape_bank.num_points != self.encoder.size:
+            raise InvalidInput(
+                f"shape_bank: built for {shape_bank.num_points} basis points, the model has "
+                f"{self.encoder.size}",
+                field="shape_bank",
+            )
+        self.shape_bank = shape_bank
         block = manifest.uncertainty
         self.object_calibration: uncertainty.Calibration | None = None
         self.view_calibration: uncertainty.Calibration | None = None
@@ -531,10 +541,21 @@ class GraspPipeline:
             return 0.0
         return requested if self.has_likelihood else 1.0
 
-    def _object(self, log_probs: Float64Array) -> uncertainty.ObjectUncertaintyEstimate:
-        if not self.has_likelihood:
-            return uncertainty.unavailable()
-        return uncertainty.object_uncertainty(log_probs, self.object_calibration)
+    def _object(
+        self, log_probs: Float64Array | None, bps: Float32Array, timer: _Timer
+    ) -> uncertainty.ObjectUncertaintyEstimate:
+        """The Prior Flow's object uncertainty (unavailable for the cVAE) and, with a shape
+        bank, the shape's novelty, which then sets the OOD flag."""
+        estimate = (
+            uncertainty.object_uncertainty(log_probs, self.object_calibration)
+            if self.has_likelihood and log_probs is not None
+            else uncertainty.unavailable()
+        )
+        bank = self.shape_bank
+        if bank is None:
+            return estimate
+        novelty = timer.run("novelty", lambda: bank.novelty(bps))
+        return uncertainty.with_shape_novelty(estimate, novelty)
 
     def _evaluator(self, bps: Float32Array, grasps: GraspBatch) -> Float64Array:
         """(K,) p(success) of centroid-frame grasps (NaN when the model has no evaluator)."""
@@ -580,7 +601,7 @@ class GraspPipeline:
             )
             if not self.has_likelihood:
                 ranked = ranking.without_likelihood(ranked)
-            obj = self._object(samples.object_log_prob)
+            obj = self._object(samples.object_log_prob, cloud.bps, timer)
             order = ranked.order
             best = grasps[order].transformed(cloud.T_request_centroid, frame_id=valid.request_frame)
         collision = closing = view_rank = None
@@ -736,11 +757,12 @@ class GraspPipeline:
         centred = request.grasps.transformed(
             _translation(-cloud.centroid), frame_id=self.param.frame_id
         )
+        object_log_probs: Float64Array | None = None
         if not self.has_likelihood:
             log_pg: Float64Array = np.full(len(centred), math.nan)
-            obj = uncertainty.unavailable()
         else:
-            log_pg, obj = self._densities(centred, feature, timer)
+            log_pg, object_log_probs = self._densities(centred, feature, timer)
+        obj = self._object(object_log_probs, cloud.bps, timer)
         probability = timer.run("evaluate", lambda: self._evaluator(cloud.bps, centred))
         collision = closing = None
         if request.scene is not None:
@@ -771,8 +793,9 @@ class GraspPipeline:
 
     def _densities(
         self, centred: GraspBatch, feature: Float32Array, timer: _Timer
-    ) -> tuple[Float64Array, uncertainty.ObjectUncertaintyEstimate]:
-        """Grasp Flow log-density of each centroid-frame grasp, and the object uncertainty."""
+    ) -> tuple[Float64Array, Float64Array]:
+        """Grasp Flow log-density of each centroid-frame grasp, and the log-densities the
+        object uncertainty averages (the Prior Flow's, or the cnf's own samples')."""
         encoded = decoding.encode_grasps(centred, self.param)
         noise = sampling.NoiseSource(self.settings.evaluate_seed)
         num, k = self.settings.evaluate_latents, len(centred)
@@ -797,7 +820,7 @@ class GraspPipeline:
                 _, object_log_probs = sampling.sample_grasps(
                     self.graphs, feature, noise.grasp(num, self.param.flow_dim)
                 )
-        return log_pg, uncertainty.object_uncertainty(object_log_probs, self.object_calibration)
+        return log_pg, object_log_probs
 
     # ------------------------------------------------------------------ warm-up
 

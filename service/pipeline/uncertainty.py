@@ -4,7 +4,9 @@ ffhflow-method.md section 9: the object uncertainty is the Prior Flow's log p(z 
 over the request's latents (higher = a more familiar shape); it is only comparable within one
 model version, so the manifest stores its percentiles over in-distribution validation views,
 and a request reports where it falls among them and an OOD flag below a threshold percentile
-(our choice, default the 5th).
+(our choice, default the 5th). A model with a shape bank (:mod:`service.pipeline.novelty`)
+reports its distance too, and the bank sets the OOD flag instead (``ood_source``): in our
+models the Prior Flow's likelihood ranks novel shapes as *more* familiar.
 
 Without a calibration (the exporter's placeholder block) no percentile can be given: the
 result then carries ``ood_percentile = NaN``, ``out_of_distribution = False`` and
@@ -16,13 +18,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from service.errors import GraspServiceError
 from service.typed import Float64Array
 from service.types import ObjectUncertainty
+
+if TYPE_CHECKING:
+    from service.pipeline.novelty import ShapeNovelty
 
 DEFAULT_OOD_THRESHOLD_PERCENTILE = 5.0
 
@@ -112,6 +118,7 @@ def object_uncertainty(
             prior_log_likelihood=mean,
             ood_percentile=math.nan,
             out_of_distribution=False,
+            ood_source="none",
             calibrated=False,
         )
     percentile = calibration.percentile(mean)
@@ -137,5 +144,21 @@ def unavailable() -> ObjectUncertaintyEstimate:
         prior_log_likelihood=math.nan,
         ood_percentile=math.nan,
         out_of_distribution=False,
+        ood_source="none",
         calibrated=False,
+    )
+
+
+def with_shape_novelty(
+    estimate: ObjectUncertaintyEstimate, novelty: ShapeNovelty
+) -> ObjectUncertaintyEstimate:
+    """``estimate`` with the shape bank's distance and percentile, and its OOD flag in place
+    of the Prior Flow's: the bank separates novel shapes, the Prior Flow's likelihood does
+    not (:mod:`service.pipeline.novelty`)."""
+    return replace(
+        estimate,
+        shape_distance_m=novelty.distance_m,
+        shape_percentile=novelty.percentile,
+        out_of_distribution=novelty.out_of_distribution,
+        ood_source="shape_bank",
     )

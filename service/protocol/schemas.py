@@ -180,7 +180,8 @@ class Hand(BaseModel):
 
 
 class ObjectUncertaintyOut(BaseModel):
-    """Object-level uncertainty from the Prior Flow."""
+    """Object-level uncertainty: the Prior Flow's likelihood and, when the model has a shape
+    bank, the shape's distance to the training views (which then sets the OOD flag)."""
 
     prior_log_likelihood: float | None = Field(
         description="Higher = more familiar shape; null when the model has no likelihood (cVAE)."
@@ -189,7 +190,23 @@ class ObjectUncertaintyOut(BaseModel):
         description="Among in-distribution validation objects, 0..100; null when the model "
         "carries no calibration."
     )
-    out_of_distribution: bool
+    out_of_distribution: bool = Field(
+        description="Flagged novel: by the shape bank when the model has one, else below the "
+        "Prior Flow's OOD threshold percentile; false without either (see ood_source)."
+    )
+    shape_distance_m: float | None = Field(
+        description="[m] RMS difference between the cloud's BPS code and the nearest training "
+        "view's (higher = more novel); null when the model has no shape bank."
+    )
+    shape_percentile: float | None = Field(
+        description="Where shape_distance_m falls among familiar views, 0..100 (higher = more "
+        "novel); null when the model has no shape bank."
+    )
+    ood_source: str = Field(
+        description="What set out_of_distribution: 'shape_bank', 'prior_flow' (the calibrated "
+        "ood_percentile) or 'none' (neither: always false).",
+        examples=["shape_bank", "prior_flow", "none"],
+    )
 
 
 class PalmPose(BaseModel):
@@ -432,7 +449,22 @@ class CalibrationOut(BaseModel):
         description="Grasp Flow log-likelihood at each percentile (their samples)."
     )
     ood_threshold_percentile: float = Field(
-        description="Objects below this percentile are flagged out of distribution."
+        description="Objects below this percentile are flagged out of distribution (when the "
+        "model has no shape bank)."
+    )
+    shape_percentiles: list[float] = Field(
+        default_factory=list,
+        description="Increasing, 0..100: the shape bank's curve; empty without a shape bank.",
+    )
+    shape_distance_m: list[float] = Field(
+        default_factory=list,
+        description="[m] familiar views' shape distances at each shape percentile (higher = "
+        "more novel); empty without a shape bank.",
+    )
+    shape_ood_threshold_percentile: float | None = Field(
+        default=None,
+        description="Shapes above this percentile are flagged out of distribution; null "
+        "without a shape bank.",
     )
 
 
@@ -483,6 +515,12 @@ class ModelOut(BaseModel):
         default=False,
         description="Has a view ranker (ranking.view_ranker): generate serves the checked "
         "grasps in its order and reports scores.view_rank.",
+    )
+    shape_bank: bool = Field(
+        default=False,
+        description="Has a shape bank (uncertainty.shape_bank): generate and evaluate report "
+        "object.shape_distance_m and shape_percentile, and the bank sets "
+        "object.out_of_distribution.",
     )
 
 

@@ -221,14 +221,47 @@ class SamplingEntry(_Block):
         return self.prior_temperature == 1.0 and self.grasp_temperature == 1.0
 
 
+class ShapeBankEntry(_Block):
+    """The shape bank (``service.pipeline.novelty``): its file, the familiar views' distances
+    [m] at ``percentiles`` (non-decreasing), the percentile above which a shape is flagged
+    novel, and how it was built (``service.training.shape_bank``)."""
+
+    file: str
+    dims: int = Field(ge=1)
+    views: int = Field(ge=1)
+    objects: int = Field(ge=2)
+    percentiles: tuple[float, ...]
+    distance_m: tuple[float, ...]
+    ood_threshold_percentile: float = Field(95.0, ge=0.0, le=100.0)
+    training: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _curve(self) -> ShapeBankEntry:
+        _check_file_name(self.file)
+        percentiles, values = self.percentiles, self.distance_m
+        if not percentiles or len(values) != len(percentiles):
+            raise ValueError("distance_m: needs one value per percentile, at least one")
+        if any(not 0.0 <= p <= 100.0 for p in percentiles) or any(
+            b <= a for a, b in zip(percentiles, percentiles[1:], strict=False)
+        ):
+            raise ValueError("percentiles: must increase strictly within [0, 100]")
+        if any(not v >= 0.0 for v in values) or any(
+            b < a for a, b in zip(values, values[1:], strict=False)
+        ):
+            raise ValueError("distance_m: must be >= 0 and not decrease with the percentile")
+        return self
+
+
 class UncertaintyEntry(_Block):
-    """Percentiles of the log-densities on in-distribution validation views."""
+    """Percentiles of the log-densities on in-distribution validation views (and optionally
+    the shape bank, which sets the OOD flag when present)."""
 
     placeholder: bool = True
     percentiles: tuple[float, ...] = ()
     object_log_prob: tuple[float, ...] | None = None
     view_log_prob: tuple[float, ...] | None = None
     ood_threshold_percentile: float = Field(DEFAULT_OOD_THRESHOLD_PERCENTILE, ge=0.0, le=100.0)
+    shape_bank: ShapeBankEntry | None = None
 
     @model_validator(mode="after")
     def _curves(self) -> UncertaintyEntry:
@@ -329,6 +362,9 @@ class ModelManifest(_Block):
                 (ga, ta), (gb, tb) = a.split("."), b.split(".")
                 if self.graphs[ga].width(ta) != self.graphs[gb].width(tb):
                     raise ValueError(f"graphs.{a}: width differs from graphs.{b}")
+        bank = self.uncertainty.shape_bank
+        if bank is not None and bank.file not in self.files:
+            raise ValueError(f"uncertainty.shape_bank: {bank.file} has no sha256 in files")
         ranker = self.ranking.view_ranker
         if ranker is not None:
             if self.ranking.closing is None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from service.errors import GraspServiceError, InvalidInput, ModelNotFound, ModelNotReady
 from service.geometry.bps import load_basis
+from service.pipeline.novelty import ShapeBank
 from service.pipeline.pipeline import (
     DEFAULT_MAX_POINTS,
     DEFAULT_MAX_SAMPLES,
@@ -40,6 +41,7 @@ from service.pipeline.pipeline import (
     GraspPipeline,
     PipelineSettings,
 )
+from service.pipeline.uncertainty import Calibration
 from service.runtime.manifest import MANIFEST_FILE, ModelManifest, load_manifest
 from service.runtime.onnx_runtime import OnnxGraphs
 from service.types import GraspPipelineProtocol, ModelInfo, UncertaintyCalibration
@@ -241,6 +243,7 @@ class ModelStore:
             name=entry.name,
             version=entry.version,
             settings=self.settings,
+            shape_bank=_shape_bank(manifest, contents),
         )
         if self.warm_up:
             try:
@@ -314,6 +317,7 @@ class ModelStore:
             closing_min_fingers=None if closing is None else closing.min_fingers,
             closing_reach_margin_m=None if closing is None else closing.reach_margin_m,
             view_ranker=manifest.ranking.view_ranker is not None,
+            shape_bank=manifest.uncertainty.shape_bank is not None,
         )
 
     def default_name(self) -> str | None:
@@ -401,13 +405,28 @@ def verify_files(directory: Path, manifest: ModelManifest) -> dict[str, bytes]:
     return contents
 
 
+def _shape_bank(manifest: ModelManifest, contents: dict[str, bytes]) -> ShapeBank | None:
+    """The version's shape bank, read from its verified bytes (None when it has none)."""
+    entry = manifest.uncertainty.shape_bank
+    if entry is None:
+        return None
+    curve = Calibration(entry.percentiles, entry.distance_m)
+    return ShapeBank.from_bytes(
+        contents[entry.file], curve, ood_threshold_percentile=entry.ood_threshold_percentile
+    )
+
+
 def _calibration(manifest: ModelManifest) -> UncertaintyCalibration:
     """What ``/v1/models`` publishes of the manifest's uncertainty block."""
     block = manifest.uncertainty
+    bank = block.shape_bank
     return UncertaintyCalibration(
         placeholder=block.placeholder,
         percentiles=tuple(block.percentiles),
         object_log_prob=tuple(block.object_log_prob or ()),
         view_log_prob=tuple(block.view_log_prob or ()),
         ood_threshold_percentile=block.ood_threshold_percentile,
+        shape_percentiles=() if bank is None else tuple(bank.percentiles),
+        shape_distance_m=() if bank is None else tuple(bank.distance_m),
+        shape_ood_threshold_percentile=None if bank is None else bank.ood_threshold_percentile,
     )

@@ -242,7 +242,8 @@ def add_view_ranker(
     opset: int = OPSET,
 ) -> dict[str, Any]:
     """A new model version ``out_dir``: ``source_dir``'s files byte for byte plus the
-    ``view_ranker`` graph, and ``ranking.view_ranker`` in the manifest
+    ``view_ranker`` graph (replacing the source's when it has one: a refit,
+    ``derived_from.replaced``), and ``ranking.view_ranker`` in the manifest
     (:func:`service.evaluation.manifest_edit.derive_version`, which validates the manifest
     and verifies every file before the version appears).
 
@@ -269,7 +270,9 @@ def add_view_ranker(
 
         def edit(data: dict[str, Any]) -> None:
             data["created_utc"] = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-            data["derived_from"]["added"] = [spec.name]  # a new graph: its file is the new one
+            # A refit replaces the source's ranker graph; else the graph is new.
+            key = "replaced" if spec.name in data["graphs"] else "added"
+            data["derived_from"][key] = [spec.name]
             data["files"][spec.file] = sha256_file(graph)
             data["graphs"][spec.name] = {
                 "file": spec.file,

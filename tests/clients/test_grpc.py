@@ -52,6 +52,10 @@ def test_generate_matches_rest(
         over_rest.object.prior_log_likelihood, abs=1e-4
     )
     assert over_grpc.object.ood_percentile == over_rest.object.ood_percentile
+    # the tiny model has no shape bank and a placeholder calibration: nothing sets the flag
+    for answer in (over_grpc, over_rest):
+        assert answer.object.shape_distance_m is None and answer.object.shape_percentile is None
+        assert answer.object.ood_source == "none" and not answer.object.out_of_distribution
 
 
 def test_generate_collision_free_only_matches_rest(
@@ -80,6 +84,7 @@ def test_evaluate_models_health(client: GrpcGraspClient, cloud: np.ndarray) -> N
     assert MODEL in {m.name for m in models}
     info = client.get_model(MODEL)
     assert info.version == "1" and "1" in info.versions and info.limits is not None
+    assert info.shape_bank is False
     with pytest.raises(E.ModelNotFound):
         client.get_model(MODEL, "99")
     health = client.health()
@@ -140,3 +145,27 @@ def test_deadline_and_unreachable_server(slow_server: Running, cloud: np.ndarray
             nowhere.list_models()
         assert failed.value.grpc_status == "UNAVAILABLE"
         assert not nowhere.live()
+
+
+def test_object_of_an_older_server_has_no_shape_fields() -> None:
+    from ffhflow_client._generated.ffhflow.v1 import grasp_pb2 as pb
+    from ffhflow_client.grpc import generate_dict
+    from ffhflow_client.types import parse_generate
+
+    old = pb.GenerateResponse(
+        object=pb.ObjectUncertainty(prior_log_likelihood=-2.0, ood_percentile=float("nan"))
+    )
+    obj = parse_generate(generate_dict(old)).object
+    assert obj.prior_log_likelihood == -2.0 and obj.ood_percentile is None
+    assert obj.shape_distance_m is None and obj.shape_percentile is None
+    assert obj.ood_source is None
+    banked = pb.GenerateResponse(
+        object=pb.ObjectUncertainty(
+            out_of_distribution=True,
+            shape_distance_m=0.0,  # set, even at zero: a code equal to a training view's
+            shape_percentile=0.0,
+            ood_source="shape_bank",
+        )
+    )
+    obj = parse_generate(generate_dict(banked)).object
+    assert (obj.shape_distance_m, obj.shape_percentile, obj.ood_source) == (0.0, 0.0, "shape_bank")

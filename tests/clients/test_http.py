@@ -147,6 +147,45 @@ def test_evaluate_scores_returned_and_array_grasps(client: GraspClient, cloud: n
     assert first.evaluator_success_prob == pytest.approx(last.evaluator_success_prob, abs=1e-5)
 
 
+def test_answers_of_older_servers_parse_without_the_shape_fields() -> None:
+    from ffhflow_client.types import parse_evaluate, parse_model
+
+    old = {"prior_log_likelihood": -3.5, "ood_percentile": 40.0, "out_of_distribution": False}
+    answer = parse_evaluate(
+        {
+            "request_id": "r",
+            "model": {"name": MODEL, "version": "1"},
+            "frame_id": "camera",
+            "object": old,
+            "timings": {"total": 1.0},
+            "results": [],
+        }
+    )
+    obj = answer.object
+    assert (obj.prior_log_likelihood, obj.ood_percentile) == (-3.5, 40.0)
+    assert obj.shape_distance_m is None and obj.shape_percentile is None
+    assert obj.ood_source is None
+    assert parse_model({"name": MODEL, "version": "1"}).shape_bank is False
+    new = parse_evaluate(
+        {
+            **answer.to_dict(),
+            "object": {
+                **old,
+                "out_of_distribution": True,
+                "shape_distance_m": 0.0062,
+                "shape_percentile": 100.0,
+                "ood_source": "shape_bank",
+            },
+        }
+    ).object
+    assert (new.shape_distance_m, new.shape_percentile, new.ood_source) == (
+        0.0062,
+        100.0,
+        "shape_bank",
+    )
+    assert parse_model({"name": MODEL, "version": "2", "shape_bank": True}).shape_bank is True
+
+
 def test_models_and_health(client: GraspClient) -> None:
     models = client.list_models()
     by_name = {m.name: m for m in models}
@@ -155,6 +194,7 @@ def test_models_and_health(client: GraspClient) -> None:
     assert info.versions == ("1",) and info.limits is not None
     assert info.limits.max_points == 100_000 and len(info.joint_names) == 15
     assert info.calibration is None  # v1 servers publish none (see the pictures)
+    assert info.shape_bank is False  # the tiny model has no shape bank
     assert client.get_model(MODEL, "1").version == "1"
     with pytest.raises(E.ModelNotFound) as missing:
         client.get_model("no-such-model")

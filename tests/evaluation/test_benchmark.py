@@ -91,9 +91,14 @@ def test_small_run_records(small_run, object_folder):
                 assert all(0.0 <= v <= 1.0 for v in candidates["evaluator_prob"])
                 mean_prior = np.mean(candidates["prior_log_likelihood"])
                 assert mean_prior == pytest.approx(entry["object_log_likelihood"], rel=1e-4)
+                # The tiny lvm has no shape bank: its flag comes from the Prior Flow.
+                assert entry["shape_distance_m"] is None
+                assert entry["ood_source"] in ("prior_flow", "none")
+                assert isinstance(entry["out_of_distribution"], bool)
             else:
                 assert list(entry["variants"]) == ["default"]
                 assert all(v is None for v in candidates["evaluator_prob"])
+                assert entry["out_of_distribution"] is None and entry["ood_source"] is None
 
 
 def test_determinism_across_workers_and_resume(small_run, tiny_store, object_folder, tmp_path):

@@ -49,7 +49,10 @@ def test_generate_json_returns_ranked_grasps(http: httpx.Client, cloud: np.ndarr
     assert out["frame_id"] == "camera_optical"
     assert out["hand"]["grasp_frame"] == "palm_link"
     assert out["hand"]["joint_names"] == list(JOINT_NAMES_15)
-    assert set(out["object"]) == {"prior_log_likelihood", "ood_percentile", "out_of_distribution"}
+    assert set(out["object"]) == {
+        "prior_log_likelihood", "ood_percentile", "out_of_distribution",
+        "shape_distance_m", "shape_percentile", "ood_source",
+    }  # fmt: skip
     assert {"bps", "prior_flow", "grasp_flow", "total", "queue"} <= set(out["timings"])
     grasps = out["grasps"]
     assert len(grasps) == 10

@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "9"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "4")} <= names
+    assert {("ffhflow-lvm", "10"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "5")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 
@@ -41,14 +41,16 @@ def test_bundled_flows_are_calibrated_and_the_files_small(store: ModelStore) -> 
 
 
 def test_the_default_lvm_samples_cold_and_serves_the_view_ranker(store: ModelStore) -> None:
-    """lvm/9 is lvm/8's files plus a view ranker (docs/evaluation.md, "The view ranker");
+    """lvm/10 is lvm/9's files plus a shape bank ("Object uncertainty"); lvm/9 is lvm/8's
+    files plus a view ranker (docs/evaluation.md, "The view ranker");
     lvm/8 is lvm/7's with the closing check in its served order ("The closing check"); lvm/7
     is lvm/4's with the Grasp Flow's noise at temperature 0.5 ("Sampling temperature"); all
     stay in the store for rollback."""
     from service.pipeline.view_ranking import FEATURE_NAMES
 
     info, pipeline = store.get(None, None)
-    assert (info.name, info.version) == ("ffhflow-lvm", "9")
+    assert (info.name, info.version) == ("ffhflow-lvm", "10")
+    assert info.shape_bank and pipeline.shape_bank is not None
     ranker = pipeline.view_ranker
     assert ranker is not None and ranker.features == FEATURE_NAMES and info.view_ranker
     assert ranker.training["sets"] == ["train"]  # fitted on train objects only
@@ -78,7 +80,8 @@ def test_a_derived_version_matches_its_source() -> None:
     """``ffhflow-lvm/4`` is lvm/3 with a new evaluator (``export --generator-from``) and
     ``ffhflow-lvm/7`` is lvm/4 with sampling temperatures (``eval-sim temperature``) and
     ``ffhflow-lvm/8`` lvm/7 with a closing check (``eval-sim closing``) and ``ffhflow-lvm/9``
-    lvm/8 with a view ranker (``ffhflow view-ranker``, an added graph): each
+    lvm/8 with a view ranker (``ffhflow view-ranker``, an added graph) and ``ffhflow-lvm/10``
+    lvm/9 with a shape bank (``ffhflow shape-bank``, an added file): each
     manifest names its source by the source manifest's sha256, and every file it did not
     replace is the source's."""
     import hashlib
@@ -96,7 +99,10 @@ def test_a_derived_version_matches_its_source() -> None:
         assert hashlib.sha256(source_bytes).hexdigest() == source["manifest_sha256"]
         source_files = json.loads(source_bytes)["files"]
         replaced = {manifest["graphs"][name]["file"] for name in source["replaced"]}
-        added = {manifest["graphs"][name]["file"] for name in source.get("added", [])}
+        added = {  # an added graph by its name (view_ranker), any other file by its own
+            manifest["graphs"][name]["file"] if name in manifest["graphs"] else name
+            for name in source.get("added", [])
+        }
         assert set(manifest["files"]) == set(source_files) | added
         if not replaced and not added:  # only manifest blocks changed (eval-sim temperature)
             assert source["changed"] and manifest["files"] == source_files
@@ -104,3 +110,39 @@ def test_a_derived_version_matches_its_source() -> None:
             if name not in added:
                 assert (digest == source_files[name]) == (name not in replaced), name
     assert derived >= 3
+
+
+def test_the_bundled_shape_bank_flags_a_hammer_and_not_a_tennis_ball(store: ModelStore) -> None:
+    """The bank of lvm/10 and cVAE/5 (the same file) on two benchmark scenes of real YCB
+    objects: the hammer is unlike every train family, the tennis ball is a sphere
+    (docs/evaluation.md, "Object uncertainty": flagged in 20 of 20 and 0 of 20 trials)."""
+    from service.data.datagen import ViewSettings
+    from service.evaluation.scene import build_scene, trial_seeds
+    from service.sim.trial import TrialSettings
+
+    lvm = ROOT / "model_store" / "ffhflow-lvm" / "10" / "shape_bank.npz"
+    cvae = ROOT / "model_store" / "ffhnet-cvae" / "5" / "shape_bank.npz"
+    assert lvm.read_bytes() == cvae.read_bytes()
+    from tests.conftest import YCB_DIR as ycb
+
+    flags = {}
+    for name in ("YcbHammer", "YcbTennisBall"):
+        scene = build_scene(
+            ycb / name / "model.urdf",
+            trial_seeds(0, name, 0),
+            trial_settings=TrialSettings(),
+            view_settings=ViewSettings(count=1),
+        )
+        try:
+            points = np.asarray(scene.points_camera, dtype=np.float32)
+        finally:
+            scene.close()
+        for model in ("ffhflow-lvm", "ffhnet-cvae"):
+            result = store.get(model, None)[1].generate(
+                GenerateRequest(points=points, frame_id="camera", top_k=1, seed=0)
+            )
+            assert result.object.ood_source == "shape_bank"
+            flags[name, model] = (result.object.out_of_distribution, result.object.shape_percentile)
+    assert flags["YcbHammer", "ffhflow-lvm"][0] and flags["YcbHammer", "ffhnet-cvae"][0]
+    assert not flags["YcbTennisBall", "ffhflow-lvm"][0]
+    assert flags["YcbTennisBall", "ffhflow-lvm"] == flags["YcbTennisBall", "ffhnet-cvae"]

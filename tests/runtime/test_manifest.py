@@ -173,3 +173,30 @@ def test_a_view_ranker_entry_is_checked_against_its_graph(raw):
     del without_evaluator["graphs"]["evaluator"]
     with pytest.raises(InvalidInput, match="needs an evaluator"):
         parse_manifest(without_evaluator)
+
+
+def _with_shape_bank(raw, *, listed=True, **entry):
+    """The tiny lvm's manifest with an ``uncertainty.shape_bank`` entry (hash borrowed)."""
+    data = copy.deepcopy(raw)
+    if listed:
+        data["files"]["shape_bank.npz"] = "0" * 64
+    data.setdefault("uncertainty", {})["shape_bank"] = {
+        "file": "shape_bank.npz", "dims": 8, "views": 24, "objects": 8,
+        "percentiles": [0.0, 50.0, 100.0], "distance_m": [0.0, 0.001, 0.003], **entry,
+    }  # fmt: skip
+    return data
+
+
+def test_a_shape_bank_entry_is_checked(raw):
+    bank = parse_manifest(_with_shape_bank(raw)).uncertainty.shape_bank
+    assert bank is not None and bank.ood_threshold_percentile == 95.0
+    for data, fragment in (
+        (_with_shape_bank(raw, listed=False), "shape_bank.npz has no sha256 in files"),
+        (_with_shape_bank(raw, distance_m=[0.0, 0.003, 0.001]), "must be >= 0 and not decrease"),
+        (_with_shape_bank(raw, distance_m=[0.0, 0.001]), "one value per percentile"),
+        (_with_shape_bank(raw, percentiles=[0.0, 50.0, 50.0]), "increase strictly"),
+        (_with_shape_bank(raw, ood_threshold_percentile=101.0), "ood_threshold_percentile"),
+        (_with_shape_bank(raw, file="../escape.npz"), "file"),
+    ):
+        with pytest.raises(InvalidInput, match=fragment):
+            parse_manifest(data)

@@ -100,6 +100,25 @@ def test_add_view_ranker_writes_a_checked_version(ranked_store):
     assert not (store / LVM_NAME / "9").exists()
 
 
+def test_a_refit_replaces_the_sources_ranker(ranked_store):
+    """A version derived from one that has a ranker gets the new graph in its place
+    (``derived_from.replaced``), every other file the source's."""
+    store, _ = ranked_store
+    refit = vr.fit(synthetic_views(20, 7), vr.RankerConfig(hidden=4, steps=20))
+    source, target = store / LVM_NAME / "3", store / LVM_NAME / "5"
+    vr.add_view_ranker(
+        refit, source, target, config=vr.RankerConfig(hidden=4, steps=20), training={}
+    )
+    old = json.loads((source / "manifest.json").read_text())
+    new = json.loads((target / "manifest.json").read_text())
+    assert new["derived_from"]["replaced"] == ["view_ranker"]
+    assert "added" not in new["derived_from"] and new["ranking"]["view_ranker"]["hidden"] == 4
+    assert new["files"]["view_ranker.onnx"] != old["files"]["view_ranker.onnx"]
+    assert {k: v for k, v in new["files"].items() if k != "view_ranker.onnx"} == {
+        k: v for k, v in old["files"].items() if k != "view_ranker.onnx"
+    }
+
+
 def test_the_served_order_is_the_rankers_among_the_checked_grasps(ranked_store, ycb_dir):
     import torch
 

@@ -184,12 +184,19 @@ def _fmt(value: float | None, spec: str) -> str:
 def _summary(result: GenerateResult, out: TextIO) -> None:
     obj = result.object
     pct = _fmt(obj.ood_percentile, ".1f")
+    shape = (
+        ""
+        if obj.shape_percentile is None
+        else f"shape percentile {obj.shape_percentile:.1f} "
+        f"(distance {_fmt(obj.shape_distance_m, '.4f')} m)  "
+    )
+    source = "" if obj.ood_source is None else f" (by {obj.ood_source})"
     out.write(
         f"{result.model.name} v{result.model.version}  request {result.request_id}  "
         f"frame {result.frame_id}  {len(result.grasps)} grasps  "
         f"total {result.timings.get('total', float('nan')):.1f} ms\n"
         f"object: log-likelihood {_fmt(obj.prior_log_likelihood, '.2f')}  OOD percentile {pct}  "
-        f"out_of_distribution {obj.out_of_distribution}\n"
+        f"{shape}out_of_distribution {obj.out_of_distribution}{source}\n"
     )
     out.write("rank id     score  success  view_cert  position [m]              quaternion_xyzw\n")
     for g in result.grasps:

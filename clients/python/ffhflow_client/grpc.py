@@ -193,10 +193,15 @@ def _closing(message: pb.Grasp | pb.EvaluatedGrasp) -> dict[str, Any] | None:
 
 def _object_out(message: pb.ObjectUncertainty) -> dict[str, Any]:
     percentile = message.ood_percentile
+    shape = message.HasField("shape_distance_m"), message.HasField("shape_percentile")
     return {
         "prior_log_likelihood": message.prior_log_likelihood,
         "ood_percentile": percentile if math.isfinite(percentile) else None,
         "out_of_distribution": message.out_of_distribution,
+        # unset: no shape bank; ood_source empty: a server that does not say
+        "shape_distance_m": message.shape_distance_m if shape[0] else None,
+        "shape_percentile": message.shape_percentile if shape[1] else None,
+        "ood_source": message.ood_source or None,
     }
 
 

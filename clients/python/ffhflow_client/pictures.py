@@ -275,7 +275,7 @@ def draw_grasps(
             title = (
                 f"{grasps.model.name} v{grasps.model.version}: {title}; object log-likelihood "
                 f"{_fmt(obj.prior_log_likelihood, '.1f')}, OOD percentile "
-                f"{_fmt(obj.ood_percentile, '.0f')} "
+                f"{_fmt(obj.ood_percentile, '.0f')}{_shape_note(obj, '.0f')} "
                 f"({'OUT of distribution' if obj.out_of_distribution else 'in distribution'})"
             )
     figure.suptitle(title, fontsize=11)
@@ -288,6 +288,14 @@ def draw_grasps(
         color="0.3",
     )
     return _save(figure, path, dpi)
+
+
+def _shape_note(obj: ObjectUncertainty, spec: str) -> str:
+    """``", shape percentile P"`` when the model has a shape bank (which then sets the OOD
+    flag), else empty."""
+    if obj.shape_percentile is None:
+        return ""
+    return f", shape percentile {format(obj.shape_percentile, spec)}"
 
 
 def _object_of(result: GenerateResult | EvaluateResult | ObjectUncertainty) -> ObjectUncertainty:
@@ -397,8 +405,11 @@ def draw_object_uncertainty(
         )
     ax.set_xlabel("Prior Flow object log-likelihood (higher = more familiar shape)")
     verdict = "OUT of distribution" if obj.out_of_distribution else "in distribution"
+    if obj.ood_source == "shape_bank":
+        verdict += " by the shape bank"
     ax.set_title(
-        f"object uncertainty: {_fmt(obj.prior_log_likelihood, '.2f')} ({note}; server: {verdict})",
+        f"object uncertainty: {_fmt(obj.prior_log_likelihood, '.2f')} "
+        f"({note}{_shape_note(obj, '.1f')}; server: {verdict})",
         fontsize=10,
     )
 

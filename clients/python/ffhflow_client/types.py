@@ -249,7 +249,8 @@ class HandInfo:
 
 @dataclass(frozen=True)
 class ObjectUncertainty:
-    """Object-level uncertainty from the Prior Flow."""
+    """Object-level uncertainty: the Prior Flow's likelihood and, when the model has a shape
+    bank (``ModelInfo.shape_bank``), the shape's distance to the training views."""
 
     prior_log_likelihood: float | None
     """Higher = a more familiar shape; None when the model has no likelihood (cVAE)."""
@@ -257,6 +258,17 @@ class ObjectUncertainty:
     """Where the object falls among in-distribution validation objects, 0..100; None when the
     model carries no calibration."""
     out_of_distribution: bool
+    """Flagged novel: by the shape bank when the model has one, else by ``ood_percentile``
+    (see ``ood_source``)."""
+    shape_distance_m: float | None = None
+    """[m] RMS difference between the cloud's BPS code and the nearest training view's
+    (higher = more novel); None without a shape bank (or from servers that do not say)."""
+    shape_percentile: float | None = None
+    """Where ``shape_distance_m`` falls among familiar views, 0..100 (higher = more novel);
+    None without a shape bank."""
+    ood_source: str | None = None
+    """What set ``out_of_distribution``: ``"shape_bank"``, ``"prior_flow"`` or ``"none"``;
+    None from servers that do not say."""
 
 
 @dataclass(frozen=True)
@@ -430,6 +442,10 @@ class ModelInfo:
     view_ranker: bool = False
     """The version has a view ranker: ``generate`` orders the checked grasps by it and
     reports ``GraspScores.view_rank`` (False from servers that do not say)."""
+    shape_bank: bool = False
+    """The version has a shape bank: answers carry ``ObjectUncertainty.shape_distance_m``
+    and ``shape_percentile``, and the bank sets ``out_of_distribution`` (False from servers
+    that do not say)."""
 
     def to_dict(self) -> dict[str, Any]:
         return cast(dict[str, Any], _jsonable(dataclasses.asdict(self)))
@@ -545,6 +561,9 @@ def _object(data: Mapping[str, Any]) -> ObjectUncertainty:
         prior_log_likelihood=_opt_float(data.get("prior_log_likelihood")),
         ood_percentile=_opt_float(data.get("ood_percentile")),
         out_of_distribution=bool(data["out_of_distribution"]),
+        shape_distance_m=_opt_float(data.get("shape_distance_m")),
+        shape_percentile=_opt_float(data.get("shape_percentile")),
+        ood_source=data.get("ood_source") or None,
     )
 
 
@@ -678,4 +697,5 @@ def parse_model(data: Mapping[str, Any]) -> ModelInfo:
         versions=tuple(str(v) for v in data.get("versions", ())),
         calibration=_calibration(data),
         view_ranker=bool(data.get("view_ranker", False)),
+        shape_bank=bool(data.get("shape_bank", False)),
     )

@@ -215,11 +215,21 @@ def validation_submission_from_proto(
 # --- domain -> proto ---------------------------------------------------------------------------
 
 
+def _finite_or_unset(value: float) -> float | None:
+    """``value``, or None (an unset ``optional double``) when it is NaN or infinite."""
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
 def _object(value: ObjectUncertainty) -> pb.ObjectUncertainty:
+    # the shape fields stay unset without a shape bank (NaN in the domain)
     return pb.ObjectUncertainty(
         prior_log_likelihood=float(value.prior_log_likelihood),
         ood_percentile=float(value.ood_percentile),
         out_of_distribution=bool(value.out_of_distribution),
+        shape_distance_m=_finite_or_unset(value.shape_distance_m),
+        shape_percentile=_finite_or_unset(value.shape_percentile),
+        ood_source=value.ood_source,
     )
 
 
@@ -373,4 +383,5 @@ def model_to_proto(info: ModelInfo, limits: Limits) -> pb.ModelInfo:
         limits=pb.Limits(**asdict(limits)),
         error=info.error or "",
         view_ranker=info.view_ranker,
+        shape_bank=info.shape_bank,
     )

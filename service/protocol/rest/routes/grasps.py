@@ -282,6 +282,9 @@ def _object(value: ObjectUncertainty) -> dict[str, Any]:
         "prior_log_likelihood": _finite_or_none(value.prior_log_likelihood),
         "ood_percentile": _finite_or_none(value.ood_percentile),
         "out_of_distribution": bool(value.out_of_distribution),
+        "shape_distance_m": _finite_or_none(value.shape_distance_m),
+        "shape_percentile": _finite_or_none(value.shape_percentile),
+        "ood_source": value.ood_source,
     }
 
 

@@ -47,6 +47,7 @@ def encode_model(dataplane: DataPlane, info: ModelInfo) -> dict[str, object]:
             "reach_margin_m": info.closing_reach_margin_m,
         },
         "view_ranker": info.view_ranker,
+        "shape_bank": info.shape_bank,
     }
 
 

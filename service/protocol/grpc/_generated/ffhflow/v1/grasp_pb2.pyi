@@ -209,14 +209,20 @@ class Hand(_message.Message):
     def __init__(self, name: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class ObjectUncertainty(_message.Message):
-    __slots__ = ("prior_log_likelihood", "ood_percentile", "out_of_distribution")
+    __slots__ = ("prior_log_likelihood", "ood_percentile", "out_of_distribution", "shape_distance_m", "shape_percentile", "ood_source")
     PRIOR_LOG_LIKELIHOOD_FIELD_NUMBER: _ClassVar[int]
     OOD_PERCENTILE_FIELD_NUMBER: _ClassVar[int]
     OUT_OF_DISTRIBUTION_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_PERCENTILE_FIELD_NUMBER: _ClassVar[int]
+    OOD_SOURCE_FIELD_NUMBER: _ClassVar[int]
     prior_log_likelihood: float
     ood_percentile: float
     out_of_distribution: bool
-    def __init__(self, prior_log_likelihood: _Optional[float] = ..., ood_percentile: _Optional[float] = ..., out_of_distribution: _Optional[bool] = ...) -> None: ...
+    shape_distance_m: float
+    shape_percentile: float
+    ood_source: str
+    def __init__(self, prior_log_likelihood: _Optional[float] = ..., ood_percentile: _Optional[float] = ..., out_of_distribution: _Optional[bool] = ..., shape_distance_m: _Optional[float] = ..., shape_percentile: _Optional[float] = ..., ood_source: _Optional[str] = ...) -> None: ...
 
 class ModelId(_message.Message):
     __slots__ = ("name", "version")
@@ -413,7 +419,7 @@ class Limits(_message.Message):
     def __init__(self, max_points: _Optional[int] = ..., max_samples: _Optional[int] = ..., default_num_samples: _Optional[int] = ..., default_top_k: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_grasps_evaluate: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "kind", "ready", "hand", "grasp_frame", "joint_names", "joint_names_20", "epsilon", "max_samples", "input_frame", "scores", "limits", "error", "view_ranker")
+    __slots__ = ("name", "version", "kind", "ready", "hand", "grasp_frame", "joint_names", "joint_names_20", "epsilon", "max_samples", "input_frame", "scores", "limits", "error", "view_ranker", "shape_bank")
     class ScoresEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -436,6 +442,7 @@ class ModelInfo(_message.Message):
     LIMITS_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     VIEW_RANKER_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_BANK_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     kind: str
@@ -451,7 +458,8 @@ class ModelInfo(_message.Message):
     limits: Limits
     error: str
     view_ranker: bool
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., ready: _Optional[bool] = ..., hand: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ..., epsilon: _Optional[float] = ..., max_samples: _Optional[int] = ..., input_frame: _Optional[str] = ..., scores: _Optional[_Mapping[str, str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., error: _Optional[str] = ..., view_ranker: _Optional[bool] = ...) -> None: ...
+    shape_bank: bool
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., ready: _Optional[bool] = ..., hand: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ..., epsilon: _Optional[float] = ..., max_samples: _Optional[int] = ..., input_frame: _Optional[str] = ..., scores: _Optional[_Mapping[str, str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., error: _Optional[str] = ..., view_ranker: _Optional[bool] = ..., shape_bank: _Optional[bool] = ...) -> None: ...
 
 class ListModelsResponse(_message.Message):
     __slots__ = ("models",)

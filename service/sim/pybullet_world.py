@@ -414,7 +414,9 @@ class PybulletWorld:
         return int(self._p.saveState(physicsClientId=self.client))
 
     def restore_state(self, state: int) -> None:
-        """Restore a :meth:`save_state` snapshot (constraints and motors are not restored)."""
+        """Restore a :meth:`save_state` snapshot (constraints and motors are not restored, nor
+        every solver cache: with composite collision shapes a restored world can simulate
+        differently from a fresh one, so :class:`~service.sim.trial.TrialWorld` rebuilds)."""
         self._p.restoreState(stateId=state, physicsClientId=self.client)
 
     # -- contacts ----------------------------------------------------------------------------

@@ -42,9 +42,13 @@ the bare mesh's vertices) at the start of each trial, i.e. its pose after spawni
 settling (:func:`rest_pose` returns it, so clouds can be rendered in the same place). The
 world pose of a grasp is ``T_world_object @ T_object_palm``.
 
-One PyBullet world is built per :func:`run_trials` call; after settling its state is saved
-and restored before every grasp (``saveState`` / ``restoreState``), so each trial starts
-from the same state and the same grasp gives the same result, whatever ran before.
+Every grasp runs in a world in the same condition: the first in the world just built and
+settled, each later one in a world built and settled again (:meth:`TrialWorld.run`). The
+same grasp thus gives the same result whatever ran before it. PyBullet's ``saveState`` /
+``restoreState`` is not enough for that: with objects of several convex pieces (the novel
+families, mugs) a grasp simulated after another one in a restored world could get another
+label (bullet3 issue #4387; measured on benchmark scenes, docs/evaluation.md "The same grasp
+after another one"). A rebuild costs 60-90 ms against 0.2-0.6 s per grasp.
 """
 
 from __future__ import annotations
@@ -401,21 +405,41 @@ class TrialWorld:
     """
 
     def __init__(self, object_path: Path, settings: TrialSettings, *, object_pose: object) -> None:
-        pose = _validate_pose(object_pose)
+        self._requested_pose = _validate_pose(object_pose)
+        self._object_path = Path(object_path)
         self.settings = settings
-        self.world = PybulletWorld(
+        self.world = self._new_world()
+        self._pristine = True  # no grasp has run in self.world yet
+        self.object_pose: Float64Array = self._settled_pose
+        """(4, 4) world pose of the object frame at the start of every trial."""
+
+    def _new_world(self) -> PybulletWorld:
+        """A world built and settled from scratch (sets the object's settled pose)."""
+        settings = self.settings
+        world = PybulletWorld(
             time_step=settings.time_step,
             solver_iterations=settings.solver_iterations,
             gravity=settings.gravity,
         )
         try:
-            self._build(Path(object_path), pose)
+            self._build(world, self._object_path, self._requested_pose)
         except BaseException:
-            self.world.close()
+            world.close()
             raise
+        return world
 
-    def _build(self, object_path: Path, pose: Float64Array) -> None:
-        s, world = self.settings, self.world
+    def _fresh(self) -> None:
+        """Replace a used world by a new one (module docstring: why not restoreState)."""
+        if self._pristine:
+            return
+        world = self._new_world()
+        self.world.close()
+        self.world = world
+        if not np.array_equal(self._settled_pose, self.object_pose):
+            raise RuntimeError("trial world: the object settled elsewhere when rebuilt")
+
+    def _build(self, world: PybulletWorld, object_path: Path, pose: Float64Array) -> None:
+        s = self.settings
         if s.table:
             world.add_table(friction=s.friction)
         world.load_hand(friction=s.friction, max_base_force=s.base_max_force_n)
@@ -423,16 +447,13 @@ class TrialWorld:
         if s.spinning_friction_m > 0.0:
             _set_spinning_friction(world, s.spinning_friction_m)
         if s.table:
-            self._rest_on_table(body, pose)
+            self._rest_on_table(world, body, pose)
         else:
             world.set_gravity(False)
         self._controls = _controls(world)
-        self.object_pose: Float64Array = world.body_pose(body)
-        """(4, 4) world pose of the object frame at the start of every trial."""
-        self._state = world.save_state()
+        self._settled_pose: Float64Array = world.body_pose(body)
 
-    def _rest_on_table(self, body: int, pose: Float64Array) -> None:
-        world = self.world
+    def _rest_on_table(self, world: PybulletWorld, body: int, pose: Float64Array) -> None:
         assert world.table is not None
         world.update_contacts()
         gap = world.min_distance(body, world.table, 1.0)
@@ -465,9 +486,8 @@ class TrialWorld:
         order = [JOINT_NAMES_20.index(n) for n in self.world.hand_joints.names]
         results = []
         for palm, q20 in zip(palms, joints20[:, order], strict=True):
-            self.world.restore_state(self._state)
-            if not self.settings.table:
-                self.world.set_gravity(False)
+            self._fresh()
+            self._pristine = False
             results.append(_Trial(self.world, self.settings, self._controls).run(palm, q20))
         return results
 

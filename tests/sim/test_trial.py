@@ -210,3 +210,37 @@ def test_squeeze_phase_before_the_lift(cube: Path) -> None:
     assert squeezed.sim_time_s == pytest.approx(
         quick.sim_time_s + TrialSettings().squeeze_time_s, abs=0.02
     )
+
+
+# A grasp of the served lvm on the YCB hammer (a two-piece collision shape), benchmark
+# scene YcbHammer / trial 0 (object frame; rounded). With saveState / restoreState between
+# grasps it lifted the hammer 0.1395 m when run first and 0.1167 m when run again.
+HAMMER_YAW = 1.881416023467836
+HAMMER_PALM = [
+    [0.959842, -0.263819, 0.095412, -0.061324],
+    [0.280542, 0.902251, -0.327476, -0.030008],
+    [0.000309, 0.341092, 0.94003, 0.051143],
+    [0.0, 0.0, 0.0, 1.0],
+]
+HAMMER_JOINTS = [
+    0.261797, 0.48669, 0.297185, -0.0, 0.448922, 0.321223, -0.0, 0.460728, 0.289351,
+    0.0, 0.460017, 0.306908, 0.0, 0.475702, 0.31821,
+]  # fmt: skip
+
+
+def test_a_grasp_gives_the_same_result_whatever_ran_before(ycb_dir: Path) -> None:
+    from service.evaluation.scene import yaw_pose
+
+    palm = np.array(HAMMER_PALM)
+    u, _, vt = np.linalg.svd(palm[:3, :3])
+    palm[:3, :3] = u @ vt  # re-orthonormalise the rounded rotation
+    grasp = GraspBatch.from_matrices(palm[None], [HAMMER_JOINTS], frame_id="object")
+    urdf = ycb_dir / "YcbHammer" / "model.urdf"
+    with TrialWorld(urdf, TrialSettings(), object_pose=yaw_pose(HAMMER_YAW)) as world:
+        first = world.run(grasp)[0]
+        settled = world.object_pose.copy()
+        second, third = world.run(grasp[[0, 0]])
+        np.testing.assert_array_equal(world.object_pose, settled)
+    outcomes = [r.model_dump(exclude={"wall_time_s"}) for r in (first, second, third)]
+    assert outcomes[0] == outcomes[1] == outcomes[2]
+    assert first.lift_height_m > 0.05  # the hand does lift it (a test that can fail)

@@ -25,7 +25,6 @@ import argparse
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from service.evaluation.stats import auroc
 
@@ -42,8 +41,18 @@ def mahalanobis(reference: np.ndarray, shrink: float) -> Scorer:
 
 
 def nearest(reference: np.ndarray, k: int) -> Scorer:
-    tree = cKDTree(reference)
-    return lambda x: tree.query(x, k=k)[0].reshape(len(x), -1).mean(axis=1)
+    """Mean Euclidean distance to the k nearest reference rows (brute force: a KD-tree is
+    no faster in 128 or 4,096 dimensions)."""
+    ref = reference.astype(np.float32)
+    norms = np.einsum("ij,ij->i", ref, ref)
+
+    def score(x: np.ndarray) -> np.ndarray:
+        q = x.astype(np.float32)
+        squared = np.einsum("ij,ij->i", q, q)[:, None] + norms[None, :] - 2.0 * q @ ref.T
+        part = np.partition(np.maximum(squared, 0.0), k - 1, axis=1)[:, :k]
+        return np.sqrt(part).mean(axis=1)
+
+    return score
 
 
 def pca_mahalanobis(reference: np.ndarray, dims: int) -> Scorer:

@@ -148,10 +148,12 @@ def calibration_block(
 
 
 def write_calibration(directory: Path, block: dict[str, Any]) -> Path:
-    """Replace the ``uncertainty`` block of the manifest in ``directory``."""
+    """Replace the likelihood curves of the manifest's ``uncertainty`` block in ``directory``;
+    a shape bank entry (``ffhflow shape-bank``) is kept: it is not a likelihood curve."""
 
     def edit(data: dict[str, Any]) -> None:
-        data["uncertainty"] = block
+        bank = data.get("uncertainty", {}).get("shape_bank")
+        data["uncertainty"] = block if bank is None else {**block, "shape_bank": bank}
 
     return rewrite_manifest(directory, edit)
 

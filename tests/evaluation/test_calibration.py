@@ -67,6 +67,20 @@ def test_calibrate_writes_a_block_the_server_uses(tiny_store, tmp_path, capsys):
     assert other["uncertainty"].get("placeholder", True) is True
 
 
+def test_calibrate_keeps_a_shape_bank(tiny_store, tmp_path, capsys):
+    from service.cli import main
+    from service.runtime.manifest import load_manifest
+    from tests.fixtures import add_shape_bank_version
+
+    store = copy_store(tiny_store, tmp_path / "store")
+    banked = add_shape_bank_version(store / LVM_NAME / "1", store / LVM_NAME / "3")
+    before = load_manifest(banked).uncertainty.shape_bank
+    argv = ["calibrate", "--model-store", str(store), "--data", str(SAMPLE), "--views", "2"]
+    assert main([*argv, "--model", LVM_NAME, "--samples", "30"]) == 0  # latest: version 3
+    after = load_manifest(banked).uncertainty
+    assert after.object_calibrated and after.shape_bank == before and before is not None
+
+
 def test_calibrate_refuses_bad_input(tiny_store, tmp_path, capsys):
     from service.cli import main
 

@@ -75,7 +75,9 @@ def time_object(
 ) -> None:
     """Run one object stage by stage (what :func:`datagen.generate_object` does), timed."""
     start = clock()
-    with TrialWorld(task.urdf, settings.trial, object_pose=datagen.requested_pose()) as world:
+    with TrialWorld(
+        task.urdf, settings.trial, object_pose=datagen.requested_pose(), isolate_grasps=False
+    ) as world:  # as the data generator runs it
         pose = world.object_pose
         t_world = clock()
         seeds = datagen.object_seeds(settings.seed, task.spec.id, settings.views.count)

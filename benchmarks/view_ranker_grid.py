@@ -9,6 +9,8 @@ cores; ``docs/evaluation.md``, "The view ranker"):
     python -m benchmarks.ranker_features results/eval_v7_train150_label_free_t5.json.gz \\
         results/eval_v7_oracle_t20.json.gz --method ffhflow-lvm@7 --save data/features.json
     python -m benchmarks.view_ranker_grid data/features.json
+    python -m benchmarks.view_ranker_grid data/features300.json --fit-on train train_b \
+        --grid 32:1e-3:300,32:1e-3:1000,64:1e-3:1000,64:1e-4:1000  # 1,500 views, 7 min
 """
 
 from __future__ import annotations
@@ -29,16 +31,17 @@ GRID = "0:1e-3:1000,16:1e-3:1000,32:1e-3:300,32:1e-3:1000,32:1e-3:3000,32:1e-2:1
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("features", type=Path)
-    parser.add_argument("--fit-on", default="train")
+    parser.add_argument("--fit-on", nargs="+", default=["train"], help="the sets fitted on")
     parser.add_argument("--grid", default=GRID, help="hidden:l2:steps,...")
     parser.add_argument("--min-fingers", type=int, default=4, help="the closing rule read")
     parser.add_argument("--reach-margin", type=float, default=0.01)
     args = parser.parse_args(argv)
     rule = ClosingRule(args.min_fingers, reach_margin_m=args.reach_margin)
     sets = json.loads(args.features.read_text())["sets"]
-    train = vr.load_trials(args.features, [args.fit_on], rule)
-    others = {s: vr.load_trials(args.features, [s], rule) for s in sets if s != args.fit_on}
-    print(f"| hidden | l2 | steps | cross-validated on {args.fit_on} | fitted on {args.fit_on} | "
+    train = vr.load_trials(args.features, args.fit_on, rule)
+    others = {s: vr.load_trials(args.features, [s], rule) for s in sets if s not in args.fit_on}
+    fitted = " + ".join(args.fit_on)
+    print(f"| hidden | l2 | steps | cross-validated on {fitted} | fitted on {fitted} | "
           + " | ".join(others) + " | fit [s] |")  # fmt: skip
     print("|---|---|---|---|---|" + "---|" * len(others) + "---|")
     in_order = " | ".join(f"{vr.served_rate(None, t):.1f} %" for t in others.values())

@@ -852,12 +852,16 @@ def generate_object(task: ObjectTask, settings: DatagenSettings) -> ObjectRecord
     """Generate one object completely in this process (one PyBullet world).
 
     The trial world settles the object once; the views are rendered at that pose and every
-    grasp is run from the saved state (what :func:`~service.sim.trial.run_trials` does).
+    grasp is run from the saved state (``restoreState``; ``run_trials`` and the benchmark
+    rebuild the world per grasp instead, which would cost 5x here: ``TrialWorld``).
     """
     from service.sim.trial import TrialWorld
 
     started = time.perf_counter()
-    with TrialWorld(task.urdf, settings.trial, object_pose=requested_pose()) as world:
+    # Thousands of mostly refused grasps: restore, not rebuild (TrialWorld's isolate_grasps).
+    with TrialWorld(
+        task.urdf, settings.trial, object_pose=requested_pose(), isolate_grasps=False
+    ) as world:
         settle = time.perf_counter() - started
         prepared = prepare_object(task, settings, world.object_pose)
         trials_started = time.perf_counter()

@@ -188,8 +188,8 @@ def _measure(job: _Job) -> ObjectRobustness:
         copies = perturbed_copies(
             stored.grasps[index], job.settings, object_rng(job.settings, job.object_id)
         )
-        with TrialWorld(
-            job.urdf, TrialSettings(**job.trial), object_pose=requested_pose()
+        with TrialWorld(  # labels for training: throughput over isolation (isolate_grasps)
+            job.urdf, TrialSettings(**job.trial), object_pose=requested_pose(), isolate_grasps=False
         ) as world:
             results = world.run(copies)
         lifted = np.array([r.label == "success" for r in results]).reshape(len(index), checks)

@@ -46,9 +46,12 @@ Every grasp runs in a world in the same condition: the first in the world just b
 settled, each later one in a world built and settled again (:meth:`TrialWorld.run`). The
 same grasp thus gives the same result whatever ran before it. PyBullet's ``saveState`` /
 ``restoreState`` is not enough for that: with objects of several convex pieces (the novel
-families, mugs) a grasp simulated after another one in a restored world could get another
-label (bullet3 issue #4387; measured on benchmark scenes, docs/evaluation.md "The same grasp
-after another one"). A rebuild costs 60-90 ms against 0.2-0.6 s per grasp.
+families, mugs, the YCB hammer) a grasp simulated after another one in a restored world
+could get another label, even when the one before was only placed and refused for
+penetration (bullet3 issue #4387; measured on benchmark scenes, docs/evaluation.md "The
+same grasp after another one"). A rebuild costs 60-90 ms against 0.2-0.6 s per executed
+grasp. The data generator, which runs 1,200 mostly refused grasps per object, opts out
+(``isolate_grasps=False``): there a rebuild would cost more than the grasps.
 """
 
 from __future__ import annotations
@@ -402,9 +405,23 @@ class TrialWorld:
         settings: Trial settings.
         object_pose: (4, 4) float, requested world pose of the object frame (see the module
             docstring for how the table adjusts its height).
+        isolate_grasps: True (default): every grasp in a freshly built world, its outcome
+            independent of the grasps before it. False: the settled state restored before
+            each grasp instead (``restoreState``, no rebuild): for the data generator's
+            thousands of grasps per object, where a rebuild per grasp would cost 5x the
+            run time; with multi-piece objects an outcome can then depend on the grasps
+            before it (module docstring).
     """
 
-    def __init__(self, object_path: Path, settings: TrialSettings, *, object_pose: object) -> None:
+    def __init__(
+        self,
+        object_path: Path,
+        settings: TrialSettings,
+        *,
+        object_pose: object,
+        isolate_grasps: bool = True,
+    ) -> None:
+        self.isolate_grasps = isolate_grasps
         self._requested_pose = _validate_pose(object_pose)
         self._object_path = Path(object_path)
         self.settings = settings
@@ -452,6 +469,7 @@ class TrialWorld:
             world.set_gravity(False)
         self._controls = _controls(world)
         self._settled_pose: Float64Array = world.body_pose(body)
+        self._state = world.save_state()
 
     def _rest_on_table(self, world: PybulletWorld, body: int, pose: Float64Array) -> None:
         assert world.table is not None
@@ -486,7 +504,10 @@ class TrialWorld:
         order = [JOINT_NAMES_20.index(n) for n in self.world.hand_joints.names]
         results = []
         for palm, q20 in zip(palms, joints20[:, order], strict=True):
-            self._fresh()
+            if self.isolate_grasps:
+                self._fresh()
+            else:
+                self.world.restore_state(self._state)
             self._pristine = False
             results.append(_Trial(self.world, self.settings, self._controls).run(palm, q20))
         return results

@@ -121,7 +121,8 @@ class Target(Protocol):
         """Close connections."""
 
 
-def _grasps_json(grasps: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def grasps_json(grasps: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A generate answer's grasps as an evaluate request's ``grasps`` (pose and joints)."""
     return [
         {
             "palm_pose": {
@@ -192,7 +193,7 @@ class RestTarget:
             body = {
                 "points": workload.cloud.tolist(),
                 "frame_id": FRAME_ID,
-                "grasps": _grasps_json(reply.json()["grasps"]),
+                "grasps": grasps_json(reply.json()["grasps"]),
             }
             self._evaluate_body = json.dumps(body).encode()
 

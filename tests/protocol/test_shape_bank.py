@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from loadtests.targets import grasps_json
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2 as pb
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2_grpc as pb_grpc
 from tests.fixtures import LVM_NAME, add_shape_bank_version, box_cloud, copy_store, sphere_cloud
@@ -114,16 +115,7 @@ def _evaluate_body(points: np.ndarray, version: str, grasps: list[dict[str, Any]
         "points": points.tolist(),
         "frame_id": "camera_optical",
         "model": {"name": LVM_NAME, "version": version},
-        "grasps": [
-            {
-                "palm_pose": {
-                    "position": g["palm_pose"]["position"],
-                    "quaternion_xyzw": g["palm_pose"]["quaternion_xyzw"],
-                },
-                "joint_positions": g["joint_positions"],
-            }
-            for g in grasps
-        ],
+        "grasps": grasps_json(grasps),
     }
 
 

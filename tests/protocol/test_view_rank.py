@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from loadtests.targets import grasps_json
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2 as pb
 from service.protocol.grpc._generated.ffhflow.v1 import grasp_pb2_grpc as pb_grpc
 from tests.fixtures import LVM_NAME, add_closing_version, add_synthetic_view_ranker, copy_store
@@ -132,16 +133,7 @@ def test_evaluate_reports_no_view_rank(ranker_server, view):
         "frame_id": "camera_optical",
         "model": {"name": LVM_NAME, "version": "3"},
         "scene": {"support_plane": {"point": point, "normal": normal}},
-        "grasps": [
-            {
-                "palm_pose": {
-                    "position": g["palm_pose"]["position"],
-                    "quaternion_xyzw": g["palm_pose"]["quaternion_xyzw"],
-                },
-                "joint_positions": g["joint_positions"],
-            }
-            for g in grasps
-        ],
+        "grasps": grasps_json(grasps),
     }
     with ranker_server.http() as client:
         response = client.post("/v1/grasps/evaluate", json=body)

@@ -26,14 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from service.data.datagen import ViewSettings
-from service.errors import InvalidInput
 from service.evaluation.methods import load_pipeline
 from service.evaluation.objects import EvalObject, resolve_objects
-from service.evaluation.scene import build_scene, trial_seeds
+from service.evaluation.scene import scene_cloud, trial_seeds
 from service.pipeline import sampling
 from service.pipeline.encoding import cloud_feature, encode_cloud
-from service.sim.trial import TrialSettings
 
 _PIPELINES: dict[str, Any] = {}
 
@@ -47,21 +44,9 @@ def _pipeline(model: str) -> Any:
 def view_row(obj: EvalObject, trial: int, model: str, seed: int, num_samples: int) -> dict | None:
     """One scene's BPS, feature and object log-likelihood (None when no camera saw it)."""
     seeds = trial_seeds(seed, obj.id, trial)
-    try:
-        scene = build_scene(
-            obj.urdf,
-            seeds,
-            trial_settings=TrialSettings(),
-            view_settings=ViewSettings(count=1),
-        )
-    except InvalidInput as error:
-        if error.field != "views":
-            raise
+    points = scene_cloud(obj.urdf, seeds)
+    if points is None:
         return None
-    try:
-        points = np.asarray(scene.points_camera, dtype=np.float64)
-    finally:
-        scene.close()
     pipe = _pipeline(model)
     cloud = encode_cloud(points, pipe.encoder)
     feature = cloud_feature(pipe.graphs, cloud.bps)

@@ -27,6 +27,7 @@ from collections.abc import Callable
 import numpy as np
 
 from service.evaluation.stats import auroc
+from service.pipeline.novelty import squared_distances
 
 Scorer = Callable[[np.ndarray], np.ndarray]
 FIT_OBJECTS_PER_FAMILY = 24
@@ -41,16 +42,14 @@ def mahalanobis(reference: np.ndarray, shrink: float) -> Scorer:
 
 
 def nearest(reference: np.ndarray, k: int) -> Scorer:
-    """Mean Euclidean distance to the k nearest reference rows (brute force: a KD-tree is
-    no faster in 128 or 4,096 dimensions)."""
+    """Mean Euclidean distance to the k nearest reference rows (the served bank's brute
+    force, :func:`service.pipeline.novelty.squared_distances`)."""
     ref = reference.astype(np.float32)
     norms = np.einsum("ij,ij->i", ref, ref)
 
     def score(x: np.ndarray) -> np.ndarray:
-        q = x.astype(np.float32)
-        squared = np.einsum("ij,ij->i", q, q)[:, None] + norms[None, :] - 2.0 * q @ ref.T
-        part = np.partition(np.maximum(squared, 0.0), k - 1, axis=1)[:, :k]
-        return np.sqrt(part).mean(axis=1)
+        squared = squared_distances(x.astype(np.float32), ref, norms)
+        return np.sqrt(np.partition(squared, k - 1, axis=1)[:, :k]).mean(axis=1)
 
     return score
 

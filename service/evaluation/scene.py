@@ -173,6 +173,24 @@ def build_scene(
         raise
 
 
+def scene_cloud(urdf: Path, seeds: TrialSeeds) -> Float64Array | None:
+    """The (N, 3) camera-frame cloud [m] of one benchmark scene with the default trial and
+    view settings (:func:`build_scene`), or None when no camera saw the object; the scene's
+    world is closed. For what reads a trial's view without executing grasps."""
+    try:
+        scene = build_scene(
+            urdf, seeds, trial_settings=TrialSettings(), view_settings=ViewSettings(count=1)
+        )
+    except InvalidInput as error:
+        if error.field != "views":
+            raise
+        return None
+    try:
+        return np.asarray(scene.points_camera, dtype=np.float64)
+    finally:
+        scene.close()
+
+
 class Visibility:
     """How much of each grasp's approach region the view saw (module docstring).
 

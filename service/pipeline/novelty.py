@@ -22,7 +22,8 @@ there a training view whose BPS code is close to this one?
   among them (100 = farther than all); above ``ood_threshold_percentile`` (default 95, about
   5 % of familiar objects flagged) the object is out of distribution.
 
-Cost: one (M,) x (M, D) product and one (V, D) distance scan, about 0.1 ms per request.
+Cost: one (M,) x (M, D) product and one (V, D) distance scan, 0.2 ms per request at p50
+(docs/benchmarks.md, "The shape bank").
 """
 
 from __future__ import annotations
@@ -41,6 +42,17 @@ BANK_ARRAYS = ("mean", "components", "codes")
 """The arrays of a ``shape_bank.npz`` file."""
 DEFAULT_OOD_PERCENTILE = 95.0
 """Above this percentile of familiar views a shape is flagged novel (our choice)."""
+
+
+def squared_distances(
+    query: np.ndarray, codes: np.ndarray, code_norms: np.ndarray | None = None
+) -> np.ndarray:
+    """(Q, V) squared Euclidean distances between the rows of ``query`` and ``codes``
+    (``code_norms``: the codes' squared norms, when already known), clipped at 0 against
+    rounding. Brute force: in 64 or 4,096 dimensions a KD-tree is no faster."""
+    norms = np.einsum("ij,ij->i", codes, codes) if code_norms is None else code_norms
+    squared = np.einsum("ij,ij->i", query, query)[:, None] + norms[None, :] - 2.0 * query @ codes.T
+    return np.asarray(np.maximum(squared, 0.0))
 
 
 @dataclass(frozen=True)
@@ -130,13 +142,8 @@ class ShapeBank:
 
     def distances(self, bps: Float32Array) -> Float64Array:
         """(N,) RMS distances [m] of (N, M) BPS codes to their nearest bank code."""
-        query = self.project(bps)
-        squared = (
-            np.einsum("ij,ij->i", query, query)[:, None]
-            + self._code_norms[None, :]
-            - 2.0 * query @ self.codes.T
-        )
-        nearest = np.maximum(squared.min(axis=1), 0.0).astype(np.float64)
+        squared = squared_distances(self.project(bps), self.codes, self._code_norms)
+        nearest = squared.min(axis=1).astype(np.float64)
         return np.asarray(np.sqrt(nearest / self.num_points), dtype=np.float64)
 
     def novelty(self, bps: Float32Array) -> ShapeNovelty:

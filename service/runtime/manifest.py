@@ -221,6 +221,14 @@ class SamplingEntry(_Block):
         return self.prior_temperature == 1.0 and self.grasp_temperature == 1.0
 
 
+def _check_percentiles(percentiles: tuple[float, ...]) -> None:
+    """A calibration curve's percentiles increase strictly within [0, 100]."""
+    if any(not 0.0 <= p <= 100.0 for p in percentiles) or any(
+        b <= a for a, b in zip(percentiles, percentiles[1:], strict=False)
+    ):
+        raise ValueError("percentiles: must increase strictly within [0, 100]")
+
+
 class ShapeBankEntry(_Block):
     """The shape bank (``service.pipeline.novelty``): its file, the familiar views' distances
     [m] at ``percentiles`` (non-decreasing), the percentile above which a shape is flagged
@@ -241,10 +249,7 @@ class ShapeBankEntry(_Block):
         percentiles, values = self.percentiles, self.distance_m
         if not percentiles or len(values) != len(percentiles):
             raise ValueError("distance_m: needs one value per percentile, at least one")
-        if any(not 0.0 <= p <= 100.0 for p in percentiles) or any(
-            b <= a for a, b in zip(percentiles, percentiles[1:], strict=False)
-        ):
-            raise ValueError("percentiles: must increase strictly within [0, 100]")
+        _check_percentiles(percentiles)
         if any(not v >= 0.0 for v in values) or any(
             b < a for a, b in zip(values, values[1:], strict=False)
         ):
@@ -266,10 +271,7 @@ class UncertaintyEntry(_Block):
     @model_validator(mode="after")
     def _curves(self) -> UncertaintyEntry:
         percentiles = self.percentiles
-        if any(not 0.0 <= p <= 100.0 for p in percentiles) or any(
-            b <= a for a, b in zip(percentiles, percentiles[1:], strict=False)
-        ):
-            raise ValueError("percentiles: must increase strictly within [0, 100]")
+        _check_percentiles(percentiles)
         for name in ("object_log_prob", "view_log_prob"):
             values = getattr(self, name)
             if values is None:

@@ -51,7 +51,8 @@ could get another label, even when the one before was only placed and refused fo
 penetration (bullet3 issue #4387; measured on benchmark scenes, docs/evaluation.md "The
 same grasp after another one"). A rebuild costs 60-90 ms against 0.2-0.6 s per executed
 grasp. The data generator, which runs 1,200 mostly refused grasps per object, opts out
-(``isolate_grasps=False``): there a rebuild would cost more than the grasps.
+(``isolate_grasps=False``): there a rebuild would cost more than the grasps (about 75 ms
+against the 15-18 ms a grasp costs on average in docs/data.md; an estimate, not run).
 """
 
 from __future__ import annotations
@@ -408,9 +409,9 @@ class TrialWorld:
         isolate_grasps: True (default): every grasp in a freshly built world, its outcome
             independent of the grasps before it. False: the settled state restored before
             each grasp instead (``restoreState``, no rebuild): for the data generator's
-            thousands of grasps per object, where a rebuild per grasp would cost 5x the
-            run time; with multi-piece objects an outcome can then depend on the grasps
-            before it (module docstring).
+            thousands of grasps per object, where a rebuild per grasp would cost about 5x
+            the run time (estimated); with multi-piece objects an outcome can then depend
+            on the grasps before it (module docstring).
     """
 
     def __init__(

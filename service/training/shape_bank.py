@@ -23,8 +23,8 @@
 
 ``--views-file`` keeps the rendered codes (and reuses them when it exists and matches the
 basis, the objects and the settings): another version with the same basis gets the same
-bank without rendering again. 3,000 views (300 objects x 10) take about 2 minutes on the
-2-core machine.
+bank without rendering again. 3,000 views (300 objects x 10) took 84 s to render, 1 min
+41 s in all, on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from service.errors import InvalidInput
+from service.pipeline.novelty import squared_distances
 from service.typed import Float32Array, Float64Array
 
 BANK_FILE = "shape_bank.npz"
@@ -90,32 +91,18 @@ class FittedBank:
 
 
 def _object_views(job: tuple[Path, str, int, int, bytes, float]) -> list[Float32Array]:
-    from service.data.datagen import ViewSettings
-    from service.evaluation.scene import build_scene, trial_seeds
+    from service.evaluation.scene import scene_cloud, trial_seeds
     from service.geometry.bps import BpsEncoder
     from service.pipeline.encoding import encode_cloud
-    from service.sim.trial import TrialSettings
 
     urdf, object_id, views, seed, basis_bytes, voxel = job
     basis = np.load(io.BytesIO(basis_bytes), allow_pickle=False).astype(np.float32)
     encoder = BpsEncoder(basis, voxel_size=voxel)
     codes = []
     for view in range(views):
-        try:
-            scene = build_scene(
-                urdf,
-                trial_seeds(seed, object_id, view),
-                trial_settings=TrialSettings(),
-                view_settings=ViewSettings(count=1),
-            )
-        except InvalidInput as error:
-            if error.field != "views":
-                raise
+        points = scene_cloud(urdf, trial_seeds(seed, object_id, view))
+        if points is None:
             continue  # no camera saw it: a request would have no cloud either
-        try:
-            points = np.asarray(scene.points_camera, dtype=np.float64)
-        finally:
-            scene.close()
         codes.append(encode_cloud(points, encoder).bps.reshape(-1).astype(np.float32))
     return codes
 
@@ -149,10 +136,9 @@ def render_views(
 def nearest_other_object(codes: Float32Array, objects: np.ndarray, num_points: int) -> Float64Array:
     """(V,) RMS distance [m] of each projected code to the nearest code of another object."""
     x = codes.astype(np.float64)
-    norms = np.einsum("ij,ij->i", x, x)
-    squared = norms[:, None] + norms[None, :] - 2.0 * x @ x.T
+    squared = squared_distances(x, x)
     squared[objects[:, None] == objects[None, :]] = np.inf
-    return np.asarray(np.sqrt(np.maximum(squared.min(axis=1), 0.0) / num_points))
+    return np.asarray(np.sqrt(squared.min(axis=1) / num_points))
 
 
 def fit_bank(views: BankViews, *, dims: int) -> FittedBank:

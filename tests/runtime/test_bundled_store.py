@@ -116,9 +116,7 @@ def test_the_bundled_shape_bank_flags_a_hammer_and_not_a_tennis_ball(store: Mode
     """The bank of lvm/10 and cVAE/5 (the same file) on two benchmark scenes of real YCB
     objects: the hammer is unlike every train family, the tennis ball is a sphere
     (docs/evaluation.md, "Object uncertainty": flagged in 20 of 20 and 0 of 20 trials)."""
-    from service.data.datagen import ViewSettings
-    from service.evaluation.scene import build_scene, trial_seeds
-    from service.sim.trial import TrialSettings
+    from service.evaluation.scene import scene_cloud, trial_seeds
 
     lvm = ROOT / "model_store" / "ffhflow-lvm" / "10" / "shape_bank.npz"
     cvae = ROOT / "model_store" / "ffhnet-cvae" / "5" / "shape_bank.npz"
@@ -127,16 +125,8 @@ def test_the_bundled_shape_bank_flags_a_hammer_and_not_a_tennis_ball(store: Mode
 
     flags = {}
     for name in ("YcbHammer", "YcbTennisBall"):
-        scene = build_scene(
-            ycb / name / "model.urdf",
-            trial_seeds(0, name, 0),
-            trial_settings=TrialSettings(),
-            view_settings=ViewSettings(count=1),
-        )
-        try:
-            points = np.asarray(scene.points_camera, dtype=np.float32)
-        finally:
-            scene.close()
+        points = scene_cloud(ycb / name / "model.urdf", trial_seeds(0, name, 0))
+        assert points is not None
         for model in ("ffhflow-lvm", "ffhnet-cvae"):
             result = store.get(model, None)[1].generate(
                 GenerateRequest(points=points, frame_id="camera", top_k=1, seed=0)

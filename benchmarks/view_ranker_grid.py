@@ -11,6 +11,11 @@ cores; ``docs/evaluation.md``, "The view ranker"):
     python -m benchmarks.view_ranker_grid data/features.json
     python -m benchmarks.view_ranker_grid data/features300.json --fit-on train train_b \
         --grid 32:1e-3:300,32:1e-3:1000,64:1e-3:1000,64:1e-4:1000  # 1,500 views, 7 min
+
+``--feature-set 2`` fits on :data:`~service.pipeline.view_ranking.FEATURE_SETS` 2 (the
+clearance and the grasp region's grid; the file must have ``local``), and ``--without
+PREFIX ...`` drops the columns whose names start with a prefix (an ablation: ``--without
+cell_`` keeps the clearance only, ``--without clearance log_clearance`` the grid only).
 """
 
 from __future__ import annotations
@@ -21,7 +26,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from service.pipeline.closing import ClosingRule
+from service.pipeline.view_ranking import FEATURE_SETS
 from service.training import view_ranker as vr
 
 GRID = "0:1e-3:1000,16:1e-3:1000,32:1e-3:300,32:1e-3:1000,32:1e-3:3000,32:1e-2:1000,64:1e-3:1000"
@@ -35,11 +43,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--grid", default=GRID, help="hidden:l2:steps,...")
     parser.add_argument("--min-fingers", type=int, default=4, help="the closing rule read")
     parser.add_argument("--reach-margin", type=float, default=0.01)
+    parser.add_argument("--feature-set", type=int, default=1, choices=sorted(FEATURE_SETS))
+    parser.add_argument("--without", nargs="*", default=[], help="column-name prefixes dropped")
     args = parser.parse_args(argv)
     rule = ClosingRule(args.min_fingers, reach_margin_m=args.reach_margin)
     sets = json.loads(args.features.read_text())["sets"]
-    train = vr.load_trials(args.features, args.fit_on, rule)
-    others = {s: vr.load_trials(args.features, [s], rule) for s in sets if s not in args.fit_on}
+    names = FEATURE_SETS[args.feature_set]
+    dropped = tuple(args.without)
+    keep = np.array([not n.startswith(dropped) for n in names]) if dropped else None
+
+    def load(chosen: Sequence[str]) -> list[vr.Trial]:
+        trials = vr.load_trials(args.features, chosen, rule, args.feature_set)
+        if keep is None:
+            return trials
+        return [vr.Trial(features=t.features[:, keep], labels=t.labels) for t in trials]
+
+    train = load(args.fit_on)
+    others = {s: load([s]) for s in sets if s not in args.fit_on}
+    columns = len(names) if keep is None else int(keep.sum())
+    print(f"feature set {args.feature_set}: {columns} columns")
     fitted = " + ".join(args.fit_on)
     print(f"| hidden | l2 | steps | cross-validated on {fitted} | fitted on {fitted} | "
           + " | ".join(others) + " | fit [s] |")  # fmt: skip

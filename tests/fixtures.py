@@ -218,19 +218,22 @@ def add_closing_version(store: Path) -> Path:
     return target
 
 
-def synthetic_views(count: int, seed: int, *, collisions: bool = False) -> list[Any]:
+def synthetic_views(
+    count: int, seed: int, *, collisions: bool = False, version: int = 1
+) -> list[Any]:
     """``count`` synthetic labelled views (:class:`service.training.view_ranker.Trial`) of 30
-    random candidates each: a candidate lifts when its fourth feature exceeds 1 (about one
-    in six); with ``collisions`` one candidate per view is labelled ``collision`` (skipped
-    by the protocol). Needs torch (the train extra); skips without it."""
+    random candidates each, with the width of feature set ``version``: a candidate lifts when
+    its fourth feature exceeds 1 (about one in six); with ``collisions`` one candidate per
+    view is labelled ``collision`` (skipped by the protocol). Needs torch (the train extra);
+    skips without it."""
     pytest.importorskip("torch")
-    from service.pipeline.view_ranking import FEATURE_NAMES
+    from service.pipeline.view_ranking import FEATURE_SETS
     from service.training import view_ranker as vr  # imports torch (training only)
 
     rng = np.random.default_rng(seed)
     views = []
     for _ in range(count):
-        features = rng.normal(size=(30, len(FEATURE_NAMES))).astype(np.float32)
+        features = rng.normal(size=(30, len(FEATURE_SETS[version]))).astype(np.float32)
         labels = ["success" if x > 1.0 else "lost_contact" for x in features[:, 3]]
         if collisions:
             labels[int(rng.integers(30))] = "collision"
@@ -238,19 +241,27 @@ def synthetic_views(count: int, seed: int, *, collisions: bool = False) -> list[
     return views
 
 
-def add_synthetic_view_ranker(source: Path, out: Path, *, views: int = 20, seed: int = 2) -> Any:
+def add_synthetic_view_ranker(
+    source: Path, out: Path, *, views: int = 20, seed: int = 2, version: int = 1
+) -> Any:
     """Version ``out``: ``source`` (a version with ``ranking.closing``) plus a small view
-    ranker (:mod:`service.training.view_ranker`) fitted on :func:`synthetic_views`. The ranker
-    is arbitrary but real: an exported graph the served pipeline runs. Returns the fitted
-    torch module. Needs torch and onnx (the train extra); skips without them."""
+    ranker (:mod:`service.training.view_ranker`) of feature set ``version``, fitted on
+    :func:`synthetic_views`. The ranker is arbitrary but real: an exported graph the served
+    pipeline runs. Returns the fitted torch module. Needs torch and onnx (the train extra);
+    skips without them."""
     pytest.importorskip("onnx")
-    trials = synthetic_views(views, seed)
+    trials = synthetic_views(views, seed, version=version)
     from service.training import view_ranker as vr
 
     config = vr.RankerConfig(hidden=8, steps=50)
     model = vr.fit(trials, config)
     vr.add_view_ranker(
-        model, source, out, config=config, training={"note": "synthetic views (test)"}
+        model,
+        source,
+        out,
+        config=config,
+        training={"note": "synthetic views (test)"},
+        version=version,
     )
     return model
 

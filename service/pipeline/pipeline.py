@@ -78,7 +78,12 @@ from service.pipeline.collision import (
 )
 from service.pipeline.encoding import EncodedCloud, GraphRunner, cloud_feature, encode_cloud
 from service.pipeline.novelty import ShapeBank
-from service.pipeline.view_ranking import FEATURE_NAMES, check_view_features, ranked_order
+from service.pipeline.view_ranking import (
+    FEATURE_SETS,
+    check_view_features,
+    feature_set,
+    ranked_order,
+)
 from service.typed import Float32Array, Float64Array, IntArray
 from service.types import (
     CollisionFlags,
@@ -403,12 +408,18 @@ class GraspPipeline:
             else ClosingRule(closing.min_fingers, reach_margin_m=closing.reach_margin_m)
         )
         self.view_ranker = manifest.ranking.view_ranker
-        if self.view_ranker is not None and tuple(self.view_ranker.features) != FEATURE_NAMES:
-            raise InvalidInput(
-                "ranking.view_ranker.features: the ranker was fitted on other features than "
-                f"this server computes ({len(FEATURE_NAMES)} in service.pipeline.view_ranking)",
-                field="ranking.view_ranker.features",
-            )
+        self.feature_set = 1
+        if self.view_ranker is not None:
+            known = feature_set(self.view_ranker.features)
+            if known is None:
+                raise InvalidInput(
+                    "ranking.view_ranker.features: the ranker was fitted on features this "
+                    "server does not compute (known feature sets: "
+                    + ", ".join(f"{v} ({len(n)} features)" for v, n in FEATURE_SETS.items())
+                    + ", service.pipeline.view_ranking)",
+                    field="ranking.view_ranker.features",
+                )
+            self.feature_set = known
         if shape_bank is not None and shape_bank.num_points != self.encoder.size:
             raise InvalidInput(
                 f"shape_bank: built for {shape_bank.num_points} basis points, the model has "
@@ -722,9 +733,11 @@ class GraspPipeline:
             features = check_view_features(
                 check,
                 best.as_matrices(),
+                best.joints,
                 scene,
                 probability[order],
                 ranked.grasp_log_prob[order],  # NaN (the cVAE) counts as 0 there
+                version=self.feature_set,
             )
             out = self.graphs.run(self.view_ranker.graph, {"features": features})["score"]
             score[check.checked] = out.astype(np.float64)

@@ -15,7 +15,13 @@ all computed from the request itself:
   centroid and its height within the cloud's height range;
 - the evaluator's logit, and the evaluator logit and Grasp Flow log-density as z-scores
   over the view's checked grasps (a view-relative rank signal), and the closing rule's
-  verdict.
+  verdict;
+- in feature set 2 only (:data:`LOCAL_FEATURES`): the open hand's clearance to the observed
+  cloud and how the cloud fills a 3 x 3 x 3 grid of the grasp region (finer than the region's
+  mean point).
+
+Feature sets are versioned (:data:`FEATURE_SETS`): a ranker's manifest lists the names it
+was fitted on, and the server computes whichever known set that is.
 
 It was fitted on labelled samples of *train* objects only (``service.training.view_ranker``)
 with a within-view softmax loss: what counts is which grasp of a view comes first. The
@@ -29,9 +35,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from service.hand.kinematics import APPROACH_AXIS
+from service.hand.kinematics import APPROACH_AXIS, collision_shape_poses
+from service.hand.urdf import collision_shapes
 from service.pipeline.closing import GRASP_CENTRE_PALM, ClosingCheck, grasp_centres
-from service.pipeline.collision import CollisionScene
+from service.pipeline.collision import CollisionScene, check_collisions
 from service.typed import Float32Array, Float64Array
 
 VIEW_RANKER_GRAPH = "view_ranker"
@@ -69,11 +76,52 @@ SCORE_FEATURES: tuple[str, ...] = (
     "grasp_ll_z",
     "closing_rule",
 )
-FEATURE_NAMES: tuple[str, ...] = GEOMETRY_FEATURES + SCORE_FEATURES
-"""The view ranker's inputs, in column order (the manifest's ``ranking.view_ranker.features``
-must equal this)."""
+CLEARANCE_CAP_M = 0.1
+"""[m] clearances above this are reported as this (the distance query stays local)."""
+
+GRID_CELLS = 3
+"""Cells per axis of the grasp region's occupancy grid (:data:`REGION_LOW` to
+:data:`REGION_HIGH`)."""
+
+LOCAL_FEATURES: tuple[str, ...] = (
+    "clearance",
+    "log_clearance",
+    *(
+        f"cell_{i}{j}{k}"
+        for i in range(GRID_CELLS)
+        for j in range(GRID_CELLS)
+        for k in range(GRID_CELLS)
+    ),
+)
+FEATURE_SETS: dict[int, tuple[str, ...]] = {
+    1: GEOMETRY_FEATURES + SCORE_FEATURES,
+    2: GEOMETRY_FEATURES + SCORE_FEATURES + LOCAL_FEATURES,
+}
+"""The view ranker's inputs by feature-set version, in column order (a manifest's
+``ranking.view_ranker.features`` must equal one of them). Set 1 is lvm/9's and cVAE/4's."""
+
+FEATURE_NAMES: tuple[str, ...] = FEATURE_SETS[1]
+"""Feature set 1 (kept as the name older code and manifests use)."""
+
+
+def feature_set(names: tuple[str, ...] | list[str]) -> int | None:
+    """The version of the feature set ``names`` lists, or None when the server has none."""
+    for version, known in FEATURE_SETS.items():
+        if tuple(names) == known:
+            return version
+    return None
+
 
 _UP_IN_CAMERA = np.array([0.0, -1.0, 0.0])
+
+
+def _cloud_in_palms(
+    cloud: Float64Array, rotations: Float64Array, translations: Float64Array
+) -> list[Float64Array]:
+    """The cloud (P, 3) in each of K palm frames, one (P, K) array per palm axis:
+    R_k^T (p - t_k), as three matrix products (much faster than a (K, P, 3) batched product)."""
+    palm_translations = np.einsum("kji,kj->ki", rotations, translations)  # R_k^T t_k, (K, 3)
+    return [cloud @ rotations[:, :, i].T - palm_translations[:, i] for i in range(3)]
 
 
 def geometry_features(
@@ -98,10 +146,7 @@ def geometry_features(
     heights = cloud @ up
     centres = grasp_centres(rotations, translations)
     above = centres @ up - heights.max()
-    # The cloud in each palm frame, one (P, K) array per palm axis: R_k^T (p - t_k), as
-    # three matrix products (much faster than a (K, P, 3) batched product).
-    palm_translations = np.einsum("kji,kj->ki", rotations, translations)  # R_k^T t_k, (K, 3)
-    axes = [cloud @ rotations[:, :, i].T - palm_translations[:, i] for i in range(3)]
+    axes = _cloud_in_palms(cloud, rotations, translations)
     inside = np.ones(axes[0].shape, dtype=bool)
     for axis, low, high in zip(axes, REGION_LOW, REGION_HIGH, strict=True):
         inside &= (axis >= low) & (axis <= high)
@@ -141,6 +186,49 @@ def geometry_features(
     return features
 
 
+def local_features(
+    palm_poses: Float64Array, joints: Float64Array, scene: CollisionScene
+) -> Float64Array:
+    """(K, 29) :data:`LOCAL_FEATURES` of K grasps.
+
+    Arguments:
+        palm_poses: (K, 4, 4) ``palm_link`` poses [m] in the scene's frame.
+        joints: (K, 15) [rad] the grasps' pre-shape joint values (the hand as placed).
+        scene: The request's scene; needs a cloud.
+
+    Returns:
+        Per grasp: the smallest distance [m] of the placed hand's collision shapes to the
+        cloud (minus the cloud radius, capped at :data:`CLEARANCE_CAP_M`; the exact numpy
+        distance of :func:`~service.pipeline.collision.check_collisions`, about 0.3 ms per
+        grasp), its log, and the share of the cloud's points in each cell of the grasp
+        region, cells ordered x (along the fingers), then y, then z (``palm_link``).
+    """
+    cloud = scene.cloud
+    if cloud is None:
+        raise ValueError("local_features needs a scene with a cloud")
+    shape_poses = collision_shape_poses(palm_poses, joints)
+    result = check_collisions(
+        collision_shapes(), shape_poses, scene.cloud_only(), report_links=False,
+        compute_distance=True, distance_cap=CLEARANCE_CAP_M,
+    )  # fmt: skip
+    assert result.min_distance is not None
+    clearance = np.asarray(result.min_distance, dtype=np.float64)
+    axes = _cloud_in_palms(cloud, palm_poses[:, :3, :3], palm_poses[:, :3, 3])
+    cells = [
+        np.floor((axis - low) / (high - low) * GRID_CELLS).astype(np.int64)
+        for axis, low, high in zip(axes, REGION_LOW, REGION_HIGH, strict=True)
+    ]  # (P, K) cell index per axis
+    inside = np.all([(c >= 0) & (c < GRID_CELLS) for c in cells], axis=0)
+    flat = (cells[0] * GRID_CELLS + cells[1]) * GRID_CELLS + cells[2]
+    points, grasps = np.nonzero(inside)
+    grid = np.zeros((len(palm_poses), GRID_CELLS**3))
+    np.add.at(grid, (grasps, flat[points, grasps]), 1.0)
+    features: Float64Array = np.column_stack(
+        [clearance, np.log(np.maximum(clearance, 0.0) + 1e-4), grid / len(cloud)]
+    )
+    return features
+
+
 def _z(values: Float64Array) -> Float64Array:
     z: Float64Array = (values - values.mean()) / (values.std() + 1e-6)
     return z
@@ -151,35 +239,47 @@ def view_features(
     evaluator_prob: Float64Array,
     grasp_log_prob: Float64Array,
     passes: np.ndarray,
+    local: Float64Array | None = None,
 ) -> Float32Array:
-    """(K, F) float32 :data:`FEATURE_NAMES` of one view's K checked grasps.
+    """(K, F) float32 features of one view's K checked grasps: feature set 1, or set 2 with
+    ``local``.
 
     Arguments:
         geometry: (K, 21) :func:`geometry_features`.
         evaluator_prob: (K,) the evaluator's p(success).
         grasp_log_prob: (K,) Grasp Flow log-density (z-scored over the K).
         passes: (K,) bool, the closing rule's verdict.
+        local: (K, 29) :func:`local_features`, appended (feature set 2).
     """
     prob = np.clip(np.asarray(evaluator_prob, dtype=np.float64), 1e-4, 1.0 - 1e-4)
     logit = np.log(prob / (1.0 - prob))
     log_pg = np.nan_to_num(np.asarray(grasp_log_prob, dtype=np.float64), nan=0.0)
-    out: Float32Array = np.column_stack(
-        [geometry, logit, _z(logit), _z(log_pg), np.asarray(passes, dtype=np.float64)]
-    ).astype(np.float32)
+    columns = [geometry, logit, _z(logit), _z(log_pg), np.asarray(passes, dtype=np.float64)]
+    if local is not None:
+        columns.append(local)
+    out: Float32Array = np.column_stack(columns).astype(np.float32)
     return out
 
 
 def check_view_features(
     check: ClosingCheck,
     palm_poses: Float64Array,
+    joints: Float64Array,
     scene: CollisionScene,
     evaluator_prob: Float64Array,
     grasp_log_prob: Float64Array,
+    version: int = 1,
 ) -> Float32Array:
-    """(C, F) features of the C grasps the closing check checked (in their order)."""
+    """(C, F) features of feature set ``version`` of the C grasps the closing check checked
+    (in their order); ``joints`` (K, 15) [rad] are read by set 2 only."""
+    if version not in FEATURE_SETS:
+        raise ValueError(f"version: no feature set {version!r} (known: {sorted(FEATURE_SETS)})")
     rows = np.flatnonzero(check.checked)
     geometry = geometry_features(palm_poses[rows], check.closure_rad[rows], scene)
-    return view_features(geometry, evaluator_prob[rows], grasp_log_prob[rows], check.passes[rows])
+    local = local_features(palm_poses[rows], joints[rows], scene) if version >= 2 else None
+    return view_features(
+        geometry, evaluator_prob[rows], grasp_log_prob[rows], check.passes[rows], local
+    )
 
 
 def ranked_order(checked: np.ndarray, scores: Float64Array) -> np.ndarray:

@@ -3,9 +3,12 @@
 Data: every collision-free candidate of label-free benchmark runs on *train* objects, each
 with its simulated label and its features (``python -m benchmarks.ranker_features``, which
 regenerates each scene's candidates through the served pipeline and computes
-:func:`~service.pipeline.view_ranking.geometry_features`). The JSON holds, per set, a list of
-trials; each trial has ``labels`` (K,), ``features`` (K, 21), ``evaluator`` (K,), ``grasp_ll``
-(K,), ``fingers`` (K,) and ``above_top_m`` (K,), in the method's order.
+:func:`~service.pipeline.view_ranking.geometry_features` and
+:func:`~service.pipeline.view_ranking.local_features`). The JSON holds, per set, a list of
+trials; each trial has ``labels`` (K,), ``features`` (K, 21), ``local`` (K, 29; files made
+before feature set 2 lack it), ``evaluator`` (K,), ``grasp_ll`` (K,), ``fingers`` (K,) and
+``above_top_m`` (K,), in the method's order. A ranker is fitted on one feature set
+(:data:`~service.pipeline.view_ranking.FEATURE_SETS`), whose names go into the manifest.
 
 Loss: within each trial, a softmax over the candidates' scores; the loss is minus the mean
 log-probability of the trial's lifting candidates (trials without one carry no signal for the
@@ -34,8 +37,9 @@ from torch import Tensor, nn
 from service.geometry.bps import sha256_file
 from service.pipeline.closing import ClosingRule
 from service.pipeline.view_ranking import (
-    FEATURE_NAMES,
+    FEATURE_SETS,
     GEOMETRY_FEATURES,
+    LOCAL_FEATURES,
     VIEW_RANKER_GRAPH,
     view_features,
 )
@@ -84,28 +88,47 @@ class Trial:
         return np.array([label == "success" for label in self.labels], dtype=bool)
 
 
-def trial_from_record(record: Mapping[str, Any], rule: ClosingRule) -> Trial:
-    """A :class:`Trial` from one saved trial (one without a view has no candidates: a
-    failure for every order)."""
+def trial_from_record(record: Mapping[str, Any], rule: ClosingRule, version: int = 1) -> Trial:
+    """A :class:`Trial` of feature set ``version`` from one saved trial (one without a view
+    has no candidates: a failure for every order)."""
+    if version not in FEATURE_SETS:
+        raise ValueError(f"version: no feature set {version!r} (known: {sorted(FEATURE_SETS)})")
     labels = record["labels"]
     if not labels:
-        return Trial(features=np.zeros((0, len(FEATURE_NAMES)), np.float32), labels=())
-    geometry = np.asarray(record["features"], dtype=np.float64).reshape(len(labels), -1)
-    if geometry.shape[1] != len(GEOMETRY_FEATURES):
-        raise ValueError(
-            f"features: {geometry.shape[1]} columns, expected {len(GEOMETRY_FEATURES)}"
-        )
+        return Trial(features=np.zeros((0, len(FEATURE_SETS[version])), np.float32), labels=())
+    geometry = _columns(record, "features", len(labels), len(GEOMETRY_FEATURES))
+    local = None
+    if version >= 2:
+        local = _columns(record, "local", len(labels), len(LOCAL_FEATURES))
     passes = rule.passes(record["fingers"], record["above_top_m"])
-    features = view_features(geometry, record["evaluator"], record["grasp_ll"], passes)
+    features = view_features(geometry, record["evaluator"], record["grasp_ll"], passes, local)
     return Trial(features=features, labels=tuple(labels))
 
 
-def load_trials(path: Path, sets: Sequence[str], rule: ClosingRule) -> list[Trial]:
-    """The trials of ``sets`` in a ``benchmarks.ranker_features`` file, in file order."""
+def _columns(record: Mapping[str, Any], key: str, rows: int, width: int) -> np.ndarray:
+    if key not in record:
+        raise ValueError(f"{key}: missing (a features file made before this feature set)")
+    values = np.asarray(record[key], dtype=np.float64).reshape(rows, -1)
+    if values.shape[1] != width:
+        raise ValueError(f"{key}: {values.shape[1]} columns, expected {width}")
+    return values
+
+
+def load_trials(
+    path: Path, sets: Sequence[str], rule: ClosingRule, version: int = 1
+) -> list[Trial]:
+    """The trials of ``sets`` in a ``benchmarks.ranker_features`` file, in file order, with
+    the features of feature set ``version``."""
     saved = json.loads(Path(path).read_text())
     if tuple(saved.get("feature_names", ())) != GEOMETRY_FEATURES:
         raise ValueError(f"{path}: its feature_names are not GEOMETRY_FEATURES")
-    return [trial_from_record(record, rule) for name in sets for record in saved["trials"][name]]
+    if version >= 2 and tuple(saved.get("local_feature_names", ())) != LOCAL_FEATURES:
+        raise ValueError(f"{path}: its local_feature_names are not LOCAL_FEATURES")
+    return [
+        trial_from_record(record, rule, version)
+        for name in sets
+        for record in saved["trials"][name]
+    ]
 
 
 class ViewRanker(nn.Module):
@@ -221,11 +244,11 @@ def scores(model: ViewRanker, trial: Trial) -> np.ndarray:
 
 
 def graph_spec(model: ViewRanker) -> GraphSpec:
-    """The ``view_ranker`` graph's export description."""
+    """The ``view_ranker`` graph's export description (its width is the model's)."""
     return GraphSpec(
         VIEW_RANKER_GRAPH,
         model,
-        (TensorSpec("features", (BATCH, len(FEATURE_NAMES))),),
+        (TensorSpec("features", (BATCH, len(model.mean))),),
         (TensorSpec("score", (BATCH,)),),
         "View ranker: per-grasp features (ranking.view_ranker.features) -> score "
         "(higher = served first among the view's collision-free grasps)",
@@ -239,17 +262,20 @@ def add_view_ranker(
     *,
     config: RankerConfig,
     training: Mapping[str, Any],
+    version: int = 1,
     opset: int = OPSET,
 ) -> dict[str, Any]:
     """A new model version ``out_dir``: ``source_dir``'s files byte for byte plus the
     ``view_ranker`` graph (replacing the source's when it has one: a refit,
-    ``derived_from.replaced``), and ``ranking.view_ranker`` in the manifest
+    ``derived_from.replaced``), and ``ranking.view_ranker`` in the manifest with the names of
+    feature set ``version``
     (:func:`service.evaluation.manifest_edit.derive_version`, which validates the manifest
     and verifies every file before the version appears).
 
     Raises:
         FileExistsError: ``out_dir`` exists (versions are immutable).
-        ValueError: The source has no closing check (the ranker reads its verdict).
+        ValueError: The source has no closing check (the ranker reads its verdict), or the
+            model's width is not feature set ``version``'s.
         ModelLoadError: A source file fails its checksum.
         InvalidInput: The new manifest does not validate, or ``out_dir`` is not a version
             folder of the source's model.
@@ -262,6 +288,11 @@ def add_view_ranker(
         raise FileExistsError(f"{out} exists (versions are immutable)")
     if json.loads((source / MANIFEST_FILE).read_text())["ranking"].get("closing") is None:
         raise ValueError("source_dir: the model has no ranking.closing, which the ranker reads")
+    names = FEATURE_SETS.get(version)
+    if names is None or len(names) != len(model.mean):
+        raise ValueError(
+            f"version: the model's {len(model.mean)} inputs are not feature set {version}"
+        )
     spec = graph_spec(model)
     with tempfile.TemporaryDirectory() as scratch:
         graph = Path(scratch) / spec.file
@@ -282,7 +313,7 @@ def add_view_ranker(
             }
             data["ranking"]["view_ranker"] = {
                 "graph": spec.name,
-                "features": list(FEATURE_NAMES),
+                "features": list(names),
                 "hidden": config.hidden,
                 "l2": config.l2,
                 "steps": config.steps,

@@ -2,8 +2,8 @@
 model version (``service.training.view_ranker``; docs/evaluation.md, "The view ranker").
 
     ffhflow view-ranker --features data/features.json --from model_store/ffhflow-lvm/8 \\
-        --to model_store/ffhflow-lvm/9 [--sets train] [--hidden 32] [--l2 1e-3] \\
-        [--steps 1000] [--seed 0] [--cross-validate]
+        --to model_store/ffhflow-lvm/9 [--sets train] [--feature-set 1] [--hidden 32] \\
+        [--l2 1e-3] [--steps 1000] [--seed 0] [--cross-validate]
 
 ``--features`` comes from ``python -m benchmarks.ranker_features`` on label-free runs. Only
 ``--sets`` are fitted on (default: ``train``); the file's other sets are scored after the
@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from", dest="source", required=True, type=Path, help="model version")
     parser.add_argument("--to", dest="target", required=True, type=Path, help="new version")
     parser.add_argument("--sets", nargs="+", default=["train"], help="sets to fit on")
+    parser.add_argument(
+        "--feature-set", type=int, default=1, help="service.pipeline.view_ranking.FEATURE_SETS"
+    )
     parser.add_argument("--hidden", type=int, default=32, help="hidden width (0: linear)")
     parser.add_argument("--l2", type=float, default=1e-3)
     parser.add_argument("--steps", type=int, default=1000)
@@ -48,13 +51,14 @@ def run(args: argparse.Namespace) -> int:
         hidden=args.hidden, l2=args.l2, steps=args.steps, lr=args.lr, seed=args.seed
     )
     saved = json.loads(args.features.read_text())
-    trials = vr.load_trials(args.features, args.sets, rule)
+    trials = vr.load_trials(args.features, args.sets, rule, args.feature_set)
     training: dict[str, object] = {
         "features_file": args.features.name,
         "features_sha256": sha256_file(args.features),
         "sources": saved.get("sources", []),
         "method": saved.get("method"),
         "sets": list(args.sets),
+        "feature_set": args.feature_set,
         "trials": len(trials),
         "candidates": int(sum(len(t.labels) for t in trials)),
         "served_success_in_order_pct": round(vr.served_rate(None, trials), 2),
@@ -65,11 +69,18 @@ def run(args: argparse.Namespace) -> int:
     training["served_success_fitted_pct"] = round(vr.served_rate(model, trials), 2)
     for name in saved["sets"]:
         if name not in args.sets:
-            held = vr.load_trials(args.features, [name], rule)
+            held = vr.load_trials(args.features, [name], rule, args.feature_set)
             sys.stdout.write(
                 f"{name}: {len(held)} views, in order {vr.served_rate(None, held):.1f} %, "
                 f"ranked {vr.served_rate(model, held):.1f} % (offline, from the run's labels)\n"
             )
-    vr.add_view_ranker(model, args.source, args.target, config=config, training=training)
+    vr.add_view_ranker(
+        model,
+        args.source,
+        args.target,
+        config=config,
+        training=training,
+        version=args.feature_set,
+    )
     sys.stdout.write(json.dumps(training, indent=2) + f"\nwrote {args.target}\n")
     return 0

@@ -5,15 +5,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from service.hand.kinematics import collision_shape_poses
+from service.hand.urdf import collision_shapes
 from service.pipeline.closing import GRASP_CENTRE_PALM, ClosingRule, check_closing
-from service.pipeline.collision import CollisionScene, SupportPlane
+from service.pipeline.collision import CollisionScene, SupportPlane, check_collisions
 from service.pipeline.view_ranking import (
+    CLEARANCE_CAP_M,
     FEATURE_NAMES,
+    FEATURE_SETS,
     GEOMETRY_FEATURES,
+    GRID_CELLS,
+    LOCAL_FEATURES,
     NEAR_CENTRE_M,
+    REGION_HIGH,
+    REGION_LOW,
     UNTOUCHED_CLOSURE_RAD,
     check_view_features,
+    feature_set,
     geometry_features,
+    local_features,
     ranked_order,
     view_features,
 )
@@ -103,12 +113,62 @@ def test_check_view_features_take_the_checked_grasps_of_a_closing_check():
     poses = np.stack([_top_down(0.0), _top_down(0.05), _top_down(0.0)])
     joints = np.zeros((3, 15))
     check = check_closing(poses, joints, np.array([False, False, True]), scene, ClosingRule(0))
-    features = check_view_features(
-        check, poses, scene, np.array([0.2, 0.4, 0.6]), np.array([0.0, 1.0, 2.0])
-    )
+    prob, log_pg = np.array([0.2, 0.4, 0.6]), np.array([0.0, 1.0, 2.0])
+    features = check_view_features(check, poses, joints, scene, prob, log_pg)
     assert features.shape == (2, len(FEATURE_NAMES))
     direct = geometry_features(poses[:2], check.closure_rad[:2], scene)
     np.testing.assert_allclose(features[:, : len(GEOMETRY_FEATURES)], direct, rtol=1e-6)
+    second = check_view_features(check, poses, joints, scene, prob, log_pg, version=2)
+    assert second.shape == (2, len(FEATURE_SETS[2]))
+    np.testing.assert_array_equal(second[:, : len(FEATURE_NAMES)], features)
+    np.testing.assert_allclose(
+        second[:, len(FEATURE_NAMES) :], local_features(poses[:2], joints[:2], scene), rtol=1e-6
+    )
+    with pytest.raises(ValueError, match="feature set"):
+        check_view_features(check, poses, joints, scene, prob, log_pg, version=9)
+
+
+def test_local_features_measure_the_clearance_and_fill_the_grid():
+    scene = _scene()
+    far = _top_down(0.0)
+    far[:3, 3] += [0.0, -1.0, 0.0]  # 1 m above the table: nothing near
+    poses = np.stack([_top_down(0.0), _top_down(0.03), far])
+    joints = np.zeros((3, 15))
+    local = local_features(poses, joints, scene)
+    assert local.shape == (3, len(LOCAL_FEATURES)) == (3, 2 + GRID_CELLS**3)
+    column = {name: local[:, i] for i, name in enumerate(LOCAL_FEATURES)}
+    # the clearance is the collision check's distance to the cloud alone, capped
+    shapes = collision_shape_poses(poses, joints)
+    exact = check_collisions(
+        collision_shapes(), shapes, scene.cloud_only(), report_links=False,
+        compute_distance=True, distance_cap=CLEARANCE_CAP_M,
+    ).min_distance  # fmt: skip
+    np.testing.assert_allclose(column["clearance"], exact)
+    assert column["clearance"][2] == CLEARANCE_CAP_M
+    assert column["clearance"][1] > column["clearance"][0]  # the higher hand is further
+    np.testing.assert_allclose(column["log_clearance"], np.log(np.maximum(exact, 0) + 1e-4))
+    # the cells split the grasp region: their shares add up to the region's share
+    grid = local[:, 2:]
+    in_region = geometry_features(poses, np.full((3, 5), np.inf), scene)[
+        :, GEOMETRY_FEATURES.index("in_region")
+    ]
+    np.testing.assert_allclose(grid.sum(axis=1), in_region, atol=1.0 / len(scene.cloud))
+    assert grid[0].sum() > 0.05 and np.all(grid[2] == 0.0)
+    # each cell's share, counted directly: the cloud in palm_link, binned (x, then y, then z)
+    bounds = zip(REGION_LOW, REGION_HIGH, strict=True)
+    edges = [np.linspace(low, high, GRID_CELLS + 1) for low, high in bounds]
+    for pose, row in zip(poses, grid, strict=True):
+        palm = (np.linalg.inv(pose) @ np.c_[scene.cloud, np.ones(len(scene.cloud))].T)[:3].T
+        counts, _ = np.histogramdd(palm, bins=edges)
+        np.testing.assert_allclose(row, counts.ravel() / len(scene.cloud), atol=1e-12)
+    with pytest.raises(ValueError, match="cloud"):
+        local_features(poses, joints, CollisionScene())
+
+
+def test_feature_sets_are_versioned():
+    assert feature_set(FEATURE_NAMES) == 1 and feature_set(list(FEATURE_SETS[2])) == 2
+    assert FEATURE_SETS[2][: len(FEATURE_NAMES)] == FEATURE_NAMES
+    assert feature_set(FEATURE_NAMES[:-1]) is None
 
 
 def test_ranked_order_puts_the_checked_grasps_first_by_score():

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")
 
-from service.pipeline.view_ranking import FEATURE_NAMES  # noqa: E402
+from service.pipeline.view_ranking import FEATURE_NAMES, FEATURE_SETS, LOCAL_FEATURES  # noqa: E402
 from service.training import view_ranker as vr  # noqa: E402
 from service.types import GenerateRequest, SceneSpec  # noqa: E402
 from tests.fixtures import (  # noqa: E402
@@ -59,21 +59,25 @@ def test_within_view_loss_prefers_lifting_candidates_first():
 
 @pytest.fixture(scope="module")
 def ranked_store(tmp_path_factory):
-    """The tiny lvm as version 2 (a closing check) and version 3 (2 plus a view ranker)."""
+    """The tiny lvm as version 2 (a closing check), version 3 (2 plus a view ranker of
+    feature set 1) and version 4 (2 plus one of feature set 2); the two torch rankers."""
     store = copy_store(
         shared_tiny_store(tmp_path_factory), tmp_path_factory.mktemp("ranker") / "store"
     )
 
     add_closing_version(store)
     model = add_synthetic_view_ranker(store / LVM_NAME / "2", store / LVM_NAME / "3")
-    return store, model
+    local = add_synthetic_view_ranker(
+        store / LVM_NAME / "2", store / LVM_NAME / "4", seed=3, version=2
+    )
+    return store, model, local
 
 
 def test_add_view_ranker_writes_a_checked_version(ranked_store):
     from service.runtime.manifest import load_manifest
     from service.runtime.model_store import verify_files
 
-    store, _ = ranked_store
+    store = ranked_store[0]
     manifest = load_manifest(store / LVM_NAME / "3")
     verify_files(store / LVM_NAME / "3", manifest)
     ranker = manifest.ranking.view_ranker
@@ -97,13 +101,25 @@ def test_add_view_ranker_writes_a_checked_version(ranked_store):
             config=vr.RankerConfig(),
             training={},
         )
+    with pytest.raises(ValueError, match="feature set 2"):
+        vr.add_view_ranker(
+            ranked_store[1],
+            store / LVM_NAME / "2",
+            store / LVM_NAME / "9",
+            config=vr.RankerConfig(),
+            training={},
+            version=2,
+        )
     assert not (store / LVM_NAME / "9").exists()
+    local = load_manifest(store / LVM_NAME / "4").ranking.view_ranker
+    assert local is not None and local.features == FEATURE_SETS[2]
+    assert len(FEATURE_SETS[2]) == len(FEATURE_NAMES) + len(LOCAL_FEATURES)
 
 
 def test_a_refit_replaces_the_sources_ranker(ranked_store):
     """A version derived from one that has a ranker gets the new graph in its place
     (``derived_from.replaced``), every other file the source's."""
-    store, _ = ranked_store
+    store = ranked_store[0]
     refit = vr.fit(synthetic_views(20, 7), vr.RankerConfig(hidden=4, steps=20))
     source, target = store / LVM_NAME / "3", store / LVM_NAME / "5"
     vr.add_view_ranker(
@@ -119,17 +135,20 @@ def test_a_refit_replaces_the_sources_ranker(ranked_store):
     }
 
 
-def test_the_served_order_is_the_rankers_among_the_checked_grasps(ranked_store, ycb_dir):
+@pytest.mark.parametrize(("version", "feature_set"), [("3", 1), ("4", 2)])
+def test_the_served_order_is_the_rankers_among_the_checked_grasps(
+    ranked_store, ycb_dir, version, feature_set
+):
     import torch
 
     from service.pipeline.pipeline import collision_scene
     from service.pipeline.view_ranking import check_view_features
     from service.runtime.model_store import ModelStore
 
-    store, model = ranked_store
+    store, model = ranked_store[0], ranked_store[feature_set]
     registry = ModelStore(store, version_policy="all", max_samples=300)
     registry.load()
-    closing, ranked = registry.get(LVM_NAME, "2")[1], registry.get(LVM_NAME, "3")[1]
+    closing, ranked = registry.get(LVM_NAME, "2")[1], registry.get(LVM_NAME, version)[1]
     view = mustard_view(ycb_dir)
     point, normal = view["table"]
     scene = SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=True)
@@ -158,10 +177,13 @@ def test_the_served_order_is_the_rankers_among_the_checked_grasps(ranked_store, 
     features = check_view_features(
         after.closing,
         after.grasps.as_matrices(),
+        after.grasps.joints,
         collision_scene(scene, view["points"].astype(np.float64)),
         after.scores.evaluator_success_prob,
         after.scores.grasp_log_likelihood,
+        version=feature_set,
     )
+    assert features.shape[1] == len(FEATURE_SETS[feature_set])
     with torch.no_grad():
         expected = model(torch.from_numpy(features)).numpy()
     np.testing.assert_allclose(score[:count], expected, rtol=1e-4, atol=1e-4)

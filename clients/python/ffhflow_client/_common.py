@@ -8,6 +8,7 @@ a JSON body, or a protobuf message) and parses the answer.
 from __future__ import annotations
 
 import base64
+import difflib
 import math
 import random
 import re
@@ -213,6 +214,9 @@ Transport = Literal["binary", "json"]
 class CallOptions(TypedDict, total=False):
     """Per-call options of every method.
 
+    The ``*Options`` TypedDicts are enforced at run time too: a keyword that the method's
+    TypedDict does not declare raises ``TypeError`` (see :func:`check_options`).
+
     Attributes:
         request_id: The ``x-request-id`` to send (default: a fresh ``ffc-...`` id).
         timeout: :class:`Timeout`, a number for both, ``None`` for none; default the client's.
@@ -272,6 +276,43 @@ class SubmitOptions(CallOptions, total=False):
     object_pose: npt.ArrayLike | None
     settings: Mapping[str, Any] | None
     timeout_s: float | None
+
+
+def option_keys(options_type: Any) -> frozenset[str]:
+    """The keys a ``TypedDict`` of options allows (inherited ones included)."""
+    keys: frozenset[str] = options_type.__required_keys__ | options_type.__optional_keys__
+    return keys
+
+
+def _closest_option(key: str, choices: Sequence[str]) -> str | None:
+    """The allowed key ``key`` most likely meant: one that has ``key`` as whole ``_`` words
+    (``version`` -> ``model_version``) first, else ``difflib``'s closest match, else None."""
+    wrapped = f"_{key.lower()}_"
+    containing = [c for c in choices if wrapped in f"_{c.lower()}_"]
+    close = difflib.get_close_matches(key, containing, n=1, cutoff=0.0)
+    close = close or difflib.get_close_matches(key, choices, n=1)
+    return close[0] if close else None
+
+
+def check_options(options: Mapping[str, Any], allowed_type: Any, method_name: str) -> None:
+    """Raise ``TypeError`` for keywords of ``options`` that ``allowed_type`` (one of the
+    ``*Options`` TypedDicts) does not declare, as Python does for a plain function.
+
+    Called before anything is sent, so a misspelt option (``version=`` for
+    ``model_version=``) fails loudly instead of being ignored. The message names the
+    method and each unknown keyword, with the closest allowed one where there is one.
+    """
+    allowed = option_keys(allowed_type)
+    unknown = [key for key in options if key not in allowed]
+    if not unknown:
+        return
+    choices = sorted(allowed)
+    parts = []
+    for key in unknown:
+        close = _closest_option(str(key), choices)
+        parts.append(f"{key!r} (did you mean {close!r}?)" if close else repr(key))
+    what = "an unexpected keyword argument" if len(unknown) == 1 else "unexpected keyword arguments"
+    raise TypeError(f"{method_name}() got {what} {', '.join(parts)}")
 
 
 def grasp_to_wire(grasp: GraspLike) -> dict[str, Any]:
@@ -388,6 +429,7 @@ class GenerateSpec:
 
 def build_generate(points: npt.ArrayLike, frame_id: str, options: GenerateOptions) -> GenerateSpec:
     """Check and normalise the arguments of ``generate`` (shared by every client)."""
+    check_options(options, GenerateOptions, "generate")
     if not frame_id:
         raise InvalidRequest(
             "frame_id: required (the frame of the points, e.g. the camera optical frame)",
@@ -432,6 +474,7 @@ def build_evaluate(
     points: npt.ArrayLike, grasps: Sequence[GraspLike], frame_id: str, options: EvaluateOptions
 ) -> EvaluateSpec:
     """Check and normalise the arguments of ``evaluate``."""
+    check_options(options, EvaluateOptions, "evaluate")
     if not frame_id:
         raise InvalidRequest("frame_id: required", field="frame_id", status=0)
     return EvaluateSpec(
@@ -483,6 +526,7 @@ def build_submit(
     options: SubmitOptions,
 ) -> SubmitSpec:
     """Check and normalise the arguments of ``submit_validation``."""
+    check_options(options, SubmitOptions, "submit_validation")
     return SubmitSpec(
         request_id=check_request_id(options.get("request_id")),
         object=object_to_wire(obj),

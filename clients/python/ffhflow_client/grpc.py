@@ -45,6 +45,7 @@ from ffhflow_client._common import (
     build_evaluate,
     build_generate,
     build_submit,
+    check_options,
     check_request_id,
     parse_retry_after,
     resolve_timeout,
@@ -551,6 +552,7 @@ class GrpcGraspClient:
 
     def get_validation(self, job_id: str, **options: Unpack[CallOptions]) -> ValidationJob:
         """See :meth:`ffhflow_client.GraspClient.get_validation`."""
+        check_options(options, CallOptions, "get_validation")
         return self._call(
             self._stub.GetValidation,
             pb.GetValidationRequest(job_id=job_id),
@@ -568,6 +570,7 @@ class GrpcGraspClient:
         **options: Unpack[CallOptions],
     ) -> ValidationJob:
         """See :meth:`ffhflow_client.GraspClient.wait_validation`."""
+        check_options(options, CallOptions, "wait_validation")
         deadline = time.monotonic() + timeout_s
         while True:
             job = self.get_validation(job_id, **options)
@@ -590,6 +593,7 @@ class GrpcGraspClient:
 
     def list_models(self, **options: Unpack[CallOptions]) -> tuple[ModelInfo, ...]:
         """See :meth:`ffhflow_client.GraspClient.list_models`."""
+        check_options(options, CallOptions, "list_models")
         return self._call(
             self._stub.ListModels,
             pb.ListModelsRequest(),
@@ -605,6 +609,7 @@ class GrpcGraspClient:
         Raises:
             ModelNotFound: No such model or version is served.
         """
+        check_options(options, CallOptions, "get_model")
         models = [m for m in self.list_models(**options) if m.name == name]
         if version is not None:
             chosen = [m for m in models if m.version == version]
@@ -633,6 +638,7 @@ class GrpcGraspClient:
 
     def live(self, **options: Unpack[CallOptions]) -> bool:
         """Whether the server answers the gRPC health service at all."""
+        check_options(options, CallOptions, "live")
         try:
             self._check_health("", {**options, "max_retries": options.get("max_retries", 0)})
         except ConnectionFailed:
@@ -641,10 +647,12 @@ class GrpcGraspClient:
 
     def ready(self, **options: Unpack[CallOptions]) -> bool:
         """``grpc.health.v1.Health/Check`` of the whole server is SERVING."""
+        check_options(options, CallOptions, "ready")
         return self._check_health("", options)
 
     def health(self, **options: Unpack[CallOptions]) -> Health:
         """Liveness and readiness together."""
+        check_options(options, CallOptions, "health")
         live = self.live(**options)
         return Health(live=live, ready=live and self.ready(**options))
 

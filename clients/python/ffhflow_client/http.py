@@ -37,6 +37,7 @@ from ffhflow_client._common import (
     build_evaluate,
     build_generate,
     build_submit,
+    check_options,
     check_request_id,
     parse_retry_after,
     resolve_timeout,
@@ -364,6 +365,7 @@ class _RestCore:
         )
 
     def prepare_get_validation(self, job_id: str, options: CallOptions) -> _Prepared[ValidationJob]:
+        check_options(options, CallOptions, "get_validation")
         return self._prepare(
             "GET",
             f"/v1/validations/{quote(job_id, safe='')}",
@@ -372,6 +374,7 @@ class _RestCore:
         )
 
     def prepare_list_models(self, options: CallOptions) -> _Prepared[tuple[ModelInfo, ...]]:
+        check_options(options, CallOptions, "list_models")
         return self._prepare(
             "GET",
             "/v1/models",
@@ -382,12 +385,14 @@ class _RestCore:
     def prepare_get_model(
         self, name: str, version: str | None, options: CallOptions
     ) -> _Prepared[ModelInfo]:
+        check_options(options, CallOptions, "get_model")
         path = f"/v1/models/{quote(name, safe='')}"
         if version is not None:
             path += f"/versions/{quote(version, safe='')}"
         return self._prepare("GET", path, _parsed(parse_model), options)
 
     def prepare_live(self, options: CallOptions) -> _Prepared[bool]:
+        check_options(options, CallOptions, "live")
         return self._prepare(
             "GET",
             "/v2/health/live",
@@ -396,6 +401,8 @@ class _RestCore:
         )
 
     def prepare_ready(self, options: CallOptions) -> _Prepared[tuple[bool, str | None]]:
+        check_options(options, CallOptions, "ready")
+
         def parse(response: httpx.Response, request_id: str) -> tuple[bool, str | None]:
             try:
                 data = response.json()
@@ -437,7 +444,8 @@ class GraspClient:
         http_client: An ``httpx.Client`` to use (e.g. with a mock transport); not closed here.
 
     Every method also takes the :class:`~ffhflow_client._common.CallOptions`
-    (``request_id``, ``timeout``, ``max_retries``, ``extra_headers``).
+    (``request_id``, ``timeout``, ``max_retries``, ``extra_headers``). An unknown keyword
+    raises ``TypeError`` (with the closest valid name) before anything is sent.
     """
 
     def __init__(
@@ -557,6 +565,7 @@ class GraspClient:
         Raises:
             WaitTimeout: Not done after ``timeout_s``.
         """
+        check_options(options, CallOptions, "wait_validation")
         deadline = time.monotonic() + timeout_s
         while True:
             job = self.get_validation(job_id, **options)
@@ -589,6 +598,7 @@ class GraspClient:
 
     def health(self, **options: Unpack[CallOptions]) -> Health:
         """Liveness and readiness together."""
+        check_options(options, CallOptions, "health")
         live = self.live(**options)
         ready, reason = self._send(self._core.prepare_ready(options))
         return Health(live=live, ready=ready, reason=reason)
@@ -718,6 +728,7 @@ class AsyncGraspClient:
         **options: Unpack[CallOptions],
     ) -> ValidationJob:
         """See :meth:`GraspClient.wait_validation`."""
+        check_options(options, CallOptions, "wait_validation")
         deadline = time.monotonic() + timeout_s
         while True:
             job = await self.get_validation(job_id, **options)
@@ -750,6 +761,7 @@ class AsyncGraspClient:
 
     async def health(self, **options: Unpack[CallOptions]) -> Health:
         """See :meth:`GraspClient.health`."""
+        check_options(options, CallOptions, "health")
         live = await self.live(**options)
         ready, reason = await self._send(self._core.prepare_ready(options))
         return Health(live=live, ready=ready, reason=reason)

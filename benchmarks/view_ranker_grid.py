@@ -33,7 +33,7 @@ from service.pipeline.view_ranking import FEATURE_SETS
 from service.training import view_ranker as vr
 
 GRID = "0:1e-3:1000,16:1e-3:1000,32:1e-3:300,32:1e-3:1000,32:1e-3:3000,32:1e-2:1000,64:1e-3:1000"
-"""hidden:l2:steps triples."""
+"""hidden:l2:steps triples (a fourth field, members, averages that many seeds' networks)."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -63,21 +63,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     columns = len(names) if keep is None else int(keep.sum())
     print(f"feature set {args.feature_set}: {columns} columns")
     fitted = " + ".join(args.fit_on)
-    print(f"| hidden | l2 | steps | cross-validated on {fitted} | fitted on {fitted} | "
+    print(f"| hidden | l2 | steps | members | cross-validated on {fitted} | fitted on {fitted} | "
           + " | ".join(others) + " | fit [s] |")  # fmt: skip
-    print("|---|---|---|---|---|" + "---|" * len(others) + "---|")
+    print("|---|---|---|---|---|---|" + "---|" * len(others) + "---|")
     in_order = " | ".join(f"{vr.served_rate(None, t):.1f} %" for t in others.values())
-    print(f"| in order | | | {vr.served_rate(None, train):.1f} % | | {in_order} | |")
+    print(f"| in order | | | | {vr.served_rate(None, train):.1f} % | | {in_order} | |")
     for spec in args.grid.split(","):
-        hidden, l2, steps = spec.split(":")
-        config = vr.RankerConfig(hidden=int(hidden), l2=float(l2), steps=int(steps))
+        hidden, l2, steps, *rest = spec.split(":")
+        members = int(rest[0]) if rest else 1
+        config = vr.RankerConfig(
+            hidden=int(hidden), l2=float(l2), steps=int(steps), members=members
+        )
         start = time.perf_counter()
         cv = vr.cross_validated(train, config)
         model = vr.fit(train, config)
         seconds = time.perf_counter() - start
         rates = " | ".join(f"{vr.served_rate(model, t):.1f} %" for t in others.values())
         print(
-            f"| {hidden} | {l2} | {steps} | {cv:.1f} % | {vr.served_rate(model, train):.1f} % | "
+            f"| {hidden} | {l2} | {steps} | {members} | {cv:.1f} % | "
+            f"{vr.served_rate(model, train):.1f} % | "
             f"{rates} | {seconds:.0f} |",
             flush=True,
         )

@@ -187,6 +187,8 @@ class ViewRankerEntry(_Block):
     steps: int = Field(ge=1)
     lr: float = Field(gt=0.0)
     seed: int
+    members: int = Field(default=1, ge=1)
+    """Networks averaged (seeds ``seed`` to ``seed + members - 1``); 1 in older manifests."""
     training: dict[str, Any] = Field(default_factory=dict)
 
 

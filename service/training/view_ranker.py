@@ -16,8 +16,11 @@ order and are left out). The protocol executes the first grasp of a view's order
 order within a view is what is learned, not an absolute probability.
 
 The network: standardisation (the training data's mean and spread, baked into the graph),
-then one hidden tanh layer (or none: a linear scorer). Exported as the ``view_ranker`` graph:
-``features`` (batch, F) float32 -> ``score`` (batch,) float32.
+then one hidden tanh layer (or none: a linear scorer); with ``members`` > 1, that many such
+networks fitted with consecutive seeds and their scores averaged (an ensemble: the fit's
+seed-to-seed spread, 58.7–61.8 % cross-validated over five seeds, is larger than most
+differences between settings). Exported as the ``view_ranker`` graph: ``features`` (batch,
+F) float32 -> ``score`` (batch,) float32.
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ class RankerConfig:
         l2: Adam weight decay.
         steps: Optimiser steps (batches of :data:`TRIALS_PER_BATCH` trials).
         lr: Adam learning rate.
-        seed: Seeds the initialisation and the batches.
+        seed: Seeds the initialisation and the batches (member ``i``: ``seed + i``).
+        members: Networks fitted and averaged (1: a single network).
     """
 
     hidden: int = 32
@@ -73,6 +77,7 @@ class RankerConfig:
     steps: int = 3000
     lr: float = 1e-2
     seed: int = 0
+    members: int = 1
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,31 @@ class ViewRanker(nn.Module):
         out: Tensor = self.net((features - self.mean) * self.scale).squeeze(-1)
         return out
 
+    @classmethod
+    def average(cls, members: Sequence[ViewRanker]) -> ViewRanker:
+        """One ranker whose score is the mean of ``members``' (which share the
+        standardisation: fitted on the same trials)."""
+        if len(members) == 1:
+            return members[0]
+        first = members[0]
+        model = cls(first.mean.numpy(), np.ones(len(first.mean)), 0)
+        model.scale.copy_(first.scale)  # the members' own float32 buffers, bit for bit
+        model.net = _Average([m.net for m in members])
+        model.eval()
+        return model
+
+
+class _Average(nn.Module):
+    """The mean of several networks' outputs."""
+
+    def __init__(self, members: Sequence[nn.Module]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, x: Tensor) -> Tensor:
+        out: Tensor = torch.stack([member(x) for member in self.members]).mean(dim=0)
+        return out
+
 
 def _padded(trials: Sequence[Trial]) -> tuple[Tensor, Tensor, Tensor]:
     """(T, K, F) features, (T, K) lift labels and (T, K) validity mask, zero-padded."""
@@ -173,24 +203,41 @@ def within_view_loss(scores: Tensor, lifted: Tensor, valid: Tensor) -> Tensor:
 
 
 def fit(trials: Sequence[Trial], config: RankerConfig) -> ViewRanker:
-    """A :class:`ViewRanker` fitted on the trials that have at least one lifting candidate."""
+    """A :class:`ViewRanker` fitted on the trials that have at least one lifting candidate
+    (``config.members`` networks, averaged)."""
+    if config.members < 1:
+        raise ValueError(f"members: must be >= 1, got {config.members}")
     useful = [t for t in trials if t.lifted.any()]
     if not useful:
         raise ValueError("trials: none has a lifting candidate")
     stacked = np.vstack([t.features for t in trials]).astype(np.float64)
     std = stacked.std(axis=0)
-    model = ViewRanker(stacked.mean(axis=0), np.where(std > 1e-6, std, 1.0), config.hidden)
-    torch.manual_seed(config.seed)
+    mean, std = stacked.mean(axis=0), np.where(std > 1e-6, std, 1.0)
+    padded = _padded(useful)
+    members = [_fit_one(padded, mean, std, config, config.seed + i) for i in range(config.members)]
+    return ViewRanker.average(members)
+
+
+def _fit_one(
+    padded: tuple[Tensor, Tensor, Tensor],
+    mean: np.ndarray,
+    std: np.ndarray,
+    config: RankerConfig,
+    seed: int,
+) -> ViewRanker:
+    """One network fitted with ``seed`` (its initialisation and its batches)."""
+    model = ViewRanker(mean, std, config.hidden)
+    torch.manual_seed(seed)
     for layer in model.net.modules():
         if isinstance(layer, nn.Linear):
             layer.reset_parameters()
-    features, lifted, valid = _padded(useful)
+    features, lifted, valid = padded
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.l2)
-    generator = torch.Generator().manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(seed)
     model.train()
     for _ in range(config.steps):
         batch = torch.randint(
-            len(useful), (min(TRIALS_PER_BATCH, len(useful)),), generator=generator
+            len(features), (min(TRIALS_PER_BATCH, len(features)),), generator=generator
         )
         loss = within_view_loss(model(features[batch]), lifted[batch], valid[batch])
         optimiser.zero_grad()
@@ -319,6 +366,7 @@ def add_view_ranker(
                 "steps": config.steps,
                 "lr": config.lr,
                 "seed": config.seed,
+                "members": config.members,
                 "training": dict(training),
             }
             data["exporter"]["view_ranker"] = {"torch": torch.__version__, "opset": opset}

@@ -3,7 +3,7 @@ model version (``service.training.view_ranker``; docs/evaluation.md, "The view r
 
     ffhflow view-ranker --features data/features.json --from model_store/ffhflow-lvm/8 \\
         --to model_store/ffhflow-lvm/9 [--sets train] [--feature-set 1] [--hidden 32] \\
-        [--l2 1e-3] [--steps 1000] [--seed 0] [--cross-validate]
+        [--l2 1e-3] [--steps 1000] [--seed 0] [--members 1] [--cross-validate]
 
 ``--features`` comes from ``python -m benchmarks.ranker_features`` on label-free runs. Only
 ``--sets`` are fitted on (default: ``train``); the file's other sets are scored after the
@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=1e-2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
+        "--members", type=int, default=1, help="networks averaged (seeds seed, seed + 1, ...)"
+    )
+    parser.add_argument(
         "--cross-validate", action="store_true", help="also 5-fold CV over the fitted sets"
     )
 
@@ -48,7 +51,12 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"{args.source}: no ranking.closing; the view ranker reads its verdict")
     rule = ClosingRule(closing.min_fingers, reach_margin_m=closing.reach_margin_m)
     config = vr.RankerConfig(
-        hidden=args.hidden, l2=args.l2, steps=args.steps, lr=args.lr, seed=args.seed
+        hidden=args.hidden,
+        l2=args.l2,
+        steps=args.steps,
+        lr=args.lr,
+        seed=args.seed,
+        members=args.members,
     )
     saved = json.loads(args.features.read_text())
     trials = vr.load_trials(args.features, args.sets, rule, args.feature_set)

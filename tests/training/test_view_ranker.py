@@ -36,6 +36,24 @@ def test_a_fitted_ranker_finds_the_lifting_candidates():
     np.testing.assert_array_equal(vr.scores(model, held[0]), vr.scores(again, held[0]))
 
 
+def test_an_ensemble_averages_networks_fitted_with_consecutive_seeds():
+    import dataclasses
+
+    views = synthetic_views(40, 4)
+    config = vr.RankerConfig(hidden=8, steps=60, seed=5, members=3)
+    ensemble = vr.fit(views, config)
+    singles = [
+        vr.fit(views, dataclasses.replace(config, members=1, seed=seed)) for seed in (5, 6, 7)
+    ]
+    expected = np.mean([vr.scores(m, views[0]) for m in singles], axis=0)
+    np.testing.assert_allclose(vr.scores(ensemble, views[0]), expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(vr.scores(singles[0], views[0]), expected)  # the members differ
+    one = vr.fit(views, dataclasses.replace(config, members=1))
+    np.testing.assert_array_equal(vr.scores(one, views[0]), vr.scores(singles[0], views[0]))
+    with pytest.raises(ValueError, match="members"):
+        vr.fit(views, dataclasses.replace(config, members=0))
+
+
 def test_the_protocol_skips_collisions_and_fails_empty_views():
     view = vr.Trial(
         features=np.zeros((3, len(FEATURE_NAMES)), np.float32),
@@ -85,35 +103,51 @@ def test_add_view_ranker_writes_a_checked_version(ranked_store):
     assert manifest.graphs["view_ranker"].width("features") == len(FEATURE_NAMES)
     source = json.loads((store / LVM_NAME / "2" / "manifest.json").read_text())
     assert set(manifest.files) == set(source["files"]) | {"view_ranker.onnx"}
-    with pytest.raises(FileExistsError):
-        vr.add_view_ranker(
-            ranked_store[1],
-            store / LVM_NAME / "2",
-            store / LVM_NAME / "3",
-            config=vr.RankerConfig(),
-            training={},
-        )
-    with pytest.raises(ValueError, match="ranking.closing"):
-        vr.add_view_ranker(
-            ranked_store[1],
-            store / LVM_NAME / "1",
-            store / LVM_NAME / "9",
-            config=vr.RankerConfig(),
-            training={},
-        )
-    with pytest.raises(ValueError, match="feature set 2"):
-        vr.add_view_ranker(
-            ranked_store[1],
-            store / LVM_NAME / "2",
-            store / LVM_NAME / "9",
-            config=vr.RankerConfig(),
-            training={},
-            version=2,
-        )
+    refused = [
+        ("2", "3", 1, FileExistsError, "exists"),  # versions are immutable
+        ("1", "9", 1, ValueError, "ranking.closing"),  # the source has no closing check
+        ("2", "9", 2, ValueError, "feature set 2"),  # a set-1 ranker is not a set-2 one
+    ]
+    for source, target, version, error, match in refused:
+        with pytest.raises(error, match=match):
+            vr.add_view_ranker(
+                ranked_store[1],
+                store / LVM_NAME / source,
+                store / LVM_NAME / target,
+                config=vr.RankerConfig(),
+                training={},
+                version=version,
+            )
     assert not (store / LVM_NAME / "9").exists()
     local = load_manifest(store / LVM_NAME / "4").ranking.view_ranker
     assert local is not None and local.features == FEATURE_SETS[2]
     assert len(FEATURE_SETS[2]) == len(FEATURE_NAMES) + len(LOCAL_FEATURES)
+
+
+def test_an_exported_ensemble_is_served(ranked_store, ycb_dir):
+    """An ensemble exports as one graph (checked against torch by onnxruntime in
+    add_view_ranker), records its members and is served with the torch scores."""
+    import torch
+
+    from service.runtime.manifest import load_manifest
+    from service.runtime.model_store import ModelStore
+
+    store = ranked_store[0]
+    config = vr.RankerConfig(hidden=4, steps=20, members=3)
+    model = vr.fit(synthetic_views(20, 8), config)
+    vr.add_view_ranker(model, store / LVM_NAME / "2", store / LVM_NAME / "6", config=config,
+                       training={})  # fmt: skip
+    ranker = load_manifest(store / LVM_NAME / "6").ranking.view_ranker
+    assert ranker is not None and ranker.members == 3
+    assert load_manifest(store / LVM_NAME / "3").ranking.view_ranker.members == 1  # default
+    registry = ModelStore(store, version_policy="all", max_samples=300)
+    registry.load()
+    served = registry.get(LVM_NAME, "6")[1]
+    features = synthetic_views(1, 9)[0].features
+    out = served.graphs.run(ranker.graph, {"features": features})["score"]
+    with torch.no_grad():
+        expected = model(torch.from_numpy(features)).numpy()
+    np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5)
 
 
 def test_a_refit_replaces_the_sources_ranker(ranked_store):

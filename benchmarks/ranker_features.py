@@ -25,6 +25,7 @@ from typing import Any
 from benchmarks.closing_rule import add_run_arguments, collect_runs
 from service.geometry.bps import sha256_file
 from service.geometry.grasps import GraspBatch
+from service.hand.joints import JOINT_NAMES_15
 from service.pipeline.closing import closing_contacts
 from service.pipeline.collision import CollisionScene
 from service.pipeline.view_ranking import (
@@ -46,7 +47,7 @@ def geometry(grasps: GraspBatch, scene: CollisionScene) -> Mapping[str, Sequence
     closure = closing_contacts(palms, grasps.joints, scene).closure_rad
     return {
         "features": geometry_features(palms, closure, scene).tolist(),
-        "local": local_features(palms, grasps.joints, scene).tolist(),
+        "local": local_features(palms, grasps.joints_in_order(JOINT_NAMES_15), scene).tolist(),
     }
 
 

@@ -733,7 +733,7 @@ class GraspPipeline:
             features = check_view_features(
                 check,
                 best.as_matrices(),
-                best.joints,
+                best.joints_in_order(JOINT_NAMES_15),
                 scene,
                 probability[order],
                 ranked.grasp_log_prob[order],  # NaN (the cVAE) counts as 0 there

@@ -193,7 +193,8 @@ def local_features(
 
     Arguments:
         palm_poses: (K, 4, 4) ``palm_link`` poses [m] in the scene's frame.
-        joints: (K, 15) [rad] the grasps' pre-shape joint values (the hand as placed).
+        joints: (K, 15) [rad] the grasps' pre-shape joint values (the hand as placed), in
+            :data:`~service.hand.joints.JOINT_NAMES_15` order.
         scene: The request's scene; needs a cloud.
 
     Returns:
@@ -271,7 +272,8 @@ def check_view_features(
     version: int = 1,
 ) -> Float32Array:
     """(C, F) features of feature set ``version`` of the C grasps the closing check checked
-    (in their order); ``joints`` (K, 15) [rad] are read by set 2 only."""
+    (in their order); ``joints`` (K, 15) [rad], in ``JOINT_NAMES_15`` order, are read by set 2
+    only."""
     if version not in FEATURE_SETS:
         raise ValueError(f"version: no feature set {version!r} (known: {sorted(FEATURE_SETS)})")
     rows = np.flatnonzero(check.checked)

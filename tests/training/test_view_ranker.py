@@ -11,6 +11,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")
 
+from service.hand.joints import JOINT_NAMES_15  # noqa: E402
 from service.pipeline.view_ranking import FEATURE_NAMES, FEATURE_SETS, LOCAL_FEATURES  # noqa: E402
 from service.training import view_ranker as vr  # noqa: E402
 from service.types import GenerateRequest, SceneSpec  # noqa: E402
@@ -211,7 +212,7 @@ def test_the_served_order_is_the_rankers_among_the_checked_grasps(
     features = check_view_features(
         after.closing,
         after.grasps.as_matrices(),
-        after.grasps.joints,
+        after.grasps.joints_in_order(JOINT_NAMES_15),
         collision_scene(scene, view["points"].astype(np.float64)),
         after.scores.evaluator_success_prob,
         after.scores.grasp_log_likelihood,

@@ -43,11 +43,11 @@ def geometry(grasps: GraspBatch, scene: CollisionScene) -> Mapping[str, Sequence
     :func:`~service.pipeline.view_ranking.local_features`)."""
     if scene.cloud is None or len(grasps) == 0:
         return {"features": [], "local": []}
-    palms = grasps.as_matrices()
-    closure = closing_contacts(palms, grasps.joints, scene).closure_rad
+    palms, joints = grasps.as_matrices(), grasps.joints_in_order(JOINT_NAMES_15)
+    closure = closing_contacts(palms, joints, scene).closure_rad
     return {
         "features": geometry_features(palms, closure, scene).tolist(),
-        "local": local_features(palms, grasps.joints_in_order(JOINT_NAMES_15), scene).tolist(),
+        "local": local_features(palms, joints, scene).tolist(),
     }
 
 

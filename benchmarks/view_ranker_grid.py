@@ -47,13 +47,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--without", nargs="*", default=[], help="column-name prefixes dropped")
     args = parser.parse_args(argv)
     rule = ClosingRule(args.min_fingers, reach_margin_m=args.reach_margin)
-    sets = json.loads(args.features.read_text())["sets"]
+    saved = json.loads(args.features.read_text())
+    sets = saved["sets"]
     names = FEATURE_SETS[args.feature_set]
     dropped = tuple(args.without)
     keep = np.array([not n.startswith(dropped) for n in names]) if dropped else None
 
     def load(chosen: Sequence[str]) -> list[vr.Trial]:
-        trials = vr.load_trials(args.features, chosen, rule, args.feature_set)
+        trials = vr.trials_of(saved, chosen, rule, args.feature_set)
         if keep is None:
             return trials
         return [vr.Trial(features=t.features[:, keep], labels=t.labels) for t in trials]

@@ -104,6 +104,18 @@ FEATURE_NAMES: tuple[str, ...] = FEATURE_SETS[1]
 """Feature set 1 (kept as the name older code and manifests use)."""
 
 
+def feature_names(version: int) -> tuple[str, ...]:
+    """The column names of feature set ``version``.
+
+    Raises:
+        ValueError: The server has no such feature set.
+    """
+    names = FEATURE_SETS.get(version)
+    if names is None:
+        raise ValueError(f"version: no feature set {version!r} (known: {sorted(FEATURE_SETS)})")
+    return names
+
+
 def feature_set(names: tuple[str, ...] | list[str]) -> int | None:
     """The version of the feature set ``names`` lists, or None when the server has none."""
     for version, known in FEATURE_SETS.items():
@@ -274,8 +286,7 @@ def check_view_features(
     """(C, F) features of feature set ``version`` of the C grasps the closing check checked
     (in their order); ``joints`` (K, 15) [rad], in ``JOINT_NAMES_15`` order, are read by set 2
     only."""
-    if version not in FEATURE_SETS:
-        raise ValueError(f"version: no feature set {version!r} (known: {sorted(FEATURE_SETS)})")
+    feature_names(version)  # a known set
     rows = np.flatnonzero(check.checked)
     geometry = geometry_features(palm_poses[rows], check.closure_rad[rows], scene)
     local = local_features(palm_poses[rows], joints[rows], scene) if version >= 2 else None

@@ -40,10 +40,10 @@ from torch import Tensor, nn
 from service.geometry.bps import sha256_file
 from service.pipeline.closing import ClosingRule
 from service.pipeline.view_ranking import (
-    FEATURE_SETS,
     GEOMETRY_FEATURES,
     LOCAL_FEATURES,
     VIEW_RANKER_GRAPH,
+    feature_names,
     view_features,
 )
 from service.training.export import (
@@ -96,11 +96,10 @@ class Trial:
 def trial_from_record(record: Mapping[str, Any], rule: ClosingRule, version: int = 1) -> Trial:
     """A :class:`Trial` of feature set ``version`` from one saved trial (one without a view
     has no candidates: a failure for every order)."""
-    if version not in FEATURE_SETS:
-        raise ValueError(f"version: no feature set {version!r} (known: {sorted(FEATURE_SETS)})")
+    width = len(feature_names(version))
     labels = record["labels"]
     if not labels:
-        return Trial(features=np.zeros((0, len(FEATURE_SETS[version])), np.float32), labels=())
+        return Trial(features=np.zeros((0, width), np.float32), labels=())
     geometry = _columns(record, "features", len(labels), len(GEOMETRY_FEATURES))
     local = None
     if version >= 2:
@@ -124,11 +123,18 @@ def load_trials(
 ) -> list[Trial]:
     """The trials of ``sets`` in a ``benchmarks.ranker_features`` file, in file order, with
     the features of feature set ``version``."""
-    saved = json.loads(Path(path).read_text())
+    return trials_of(json.loads(Path(path).read_text()), sets, rule, version)
+
+
+def trials_of(
+    saved: Mapping[str, Any], sets: Sequence[str], rule: ClosingRule, version: int = 1
+) -> list[Trial]:
+    """:func:`load_trials` of an already read features file (it is tens of MB: read it once
+    and take several selections of it)."""
     if tuple(saved.get("feature_names", ())) != GEOMETRY_FEATURES:
-        raise ValueError(f"{path}: its feature_names are not GEOMETRY_FEATURES")
+        raise ValueError("features file: its feature_names are not GEOMETRY_FEATURES")
     if version >= 2 and tuple(saved.get("local_feature_names", ())) != LOCAL_FEATURES:
-        raise ValueError(f"{path}: its local_feature_names are not LOCAL_FEATURES")
+        raise ValueError("features file: its local_feature_names are not LOCAL_FEATURES")
     return [
         trial_from_record(record, rule, version)
         for name in sets
@@ -335,8 +341,8 @@ def add_view_ranker(
         raise FileExistsError(f"{out} exists (versions are immutable)")
     if json.loads((source / MANIFEST_FILE).read_text())["ranking"].get("closing") is None:
         raise ValueError("source_dir: the model has no ranking.closing, which the ranker reads")
-    names = FEATURE_SETS.get(version)
-    if names is None or len(names) != len(model.mean):
+    names = feature_names(version)
+    if len(names) != len(model.mean):
         raise ValueError(
             f"version: the model's {len(model.mean)} inputs are not feature set {version}"
         )

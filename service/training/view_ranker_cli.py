@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         members=args.members,
     )
     saved = json.loads(args.features.read_text())
-    trials = vr.load_trials(args.features, args.sets, rule, args.feature_set)
+    trials = vr.trials_of(saved, args.sets, rule, args.feature_set)
     training: dict[str, object] = {
         "features_file": args.features.name,
         "features_sha256": sha256_file(args.features),
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     training["served_success_fitted_pct"] = round(vr.served_rate(model, trials), 2)
     for name in saved["sets"]:
         if name not in args.sets:
-            held = vr.load_trials(args.features, [name], rule, args.feature_set)
+            held = vr.trials_of(saved, [name], rule, args.feature_set)
             sys.stdout.write(
                 f"{name}: {len(held)} views, in order {vr.served_rate(None, held):.1f} %, "
                 f"ranked {vr.served_rate(model, held):.1f} % (offline, from the run's labels)\n"

@@ -147,7 +147,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         sets, by_set = saved["sets"], saved["trials"]
     else:
         by_set, sets = collect_runs(
-            args.results, args.method, args.workers, args.objects_root, completion_features
+            args.results,
+            args.method,
+            args.workers,
+            args.objects_root,
+            completion_features,
+            args.model_store,
         )
     if args.save is not None:
         args.save.write_text(json.dumps({"sets": sets, "trials": by_set}))

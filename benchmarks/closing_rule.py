@@ -89,11 +89,13 @@ def trial_checks(
     method: str,
     settings: EvalSettings,
     extra: Extra | None = None,
+    model_store: Path = Path("model_store"),
 ) -> list[dict[str, Any]]:
     """Per trial of one object: the run's labels, in the method's order, of the collision-free
-    candidates the regenerated ones matched, with their closing check (no rule applied) and
-    ``extra``'s features under their own names."""
-    generator = load_method(method, "model_store")
+    candidates the regenerated ones matched, with their closing check (no rule applied),
+    ``extra``'s features under their own names and, for a model that backs off, each one's
+    back-off (``backoff_m``)."""
+    generator = load_method(method, model_store)
     out = []
     for record in records:
         entry = record["methods"][method]
@@ -128,6 +130,8 @@ def trial_checks(
         )
         order = np.argsort(rank, kind="stable")  # the method's own order
         more = {} if extra is None else extra(grasps, collision)
+        if candidates.backoff_m is not None:
+            more = {**more, "backoff_m": candidates.backoff_m[np.array(usable, dtype=int)].tolist()}
         out.append(
             {
                 **{name: [values[i] for i in order] for name, values in more.items()},
@@ -145,7 +149,7 @@ def trial_checks(
 
 
 def _object_job(
-    job: tuple[EvalObject, list[Mapping[str, Any]], str, EvalSettings, Extra | None],
+    job: tuple[EvalObject, list[Mapping[str, Any]], str, EvalSettings, Extra | None, Path],
 ) -> Any:
     return trial_checks(*job)
 
@@ -167,7 +171,12 @@ def _object(recorded: Mapping[str, Any], objects_root: Path) -> EvalObject:
 
 
 def collect(
-    results: Path, method: str, workers: int, objects_root: Path, extra: Extra | None = None
+    results: Path,
+    method: str,
+    workers: int,
+    objects_root: Path,
+    extra: Extra | None = None,
+    model_store: Path = Path("model_store"),
 ) -> tuple[list[dict[str, Any]], list[str]]:
     """Every ``ok`` trial of the run, checked, and the run's sets in report order
     (``extra``: a module-level function, it goes to the worker processes)."""
@@ -179,7 +188,11 @@ def collect(
         if record.get("status") == "ok" and method in record.get("methods", {}):
             by_object.setdefault(record["object"], []).append(record)
     objects = [_object(o, objects_root) for o in run["objects"]]
-    jobs = [(o, by_object[o.id], method, settings, extra) for o in objects if o.id in by_object]
+    jobs = [
+        (o, by_object[o.id], method, settings, extra, model_store)
+        for o in objects
+        if o.id in by_object
+    ]
     with Pool(workers) as pool:
         trials = [t for chunk in pool.imap(_object_job, jobs) for t in chunk]
     # a trial without a view counts as a failure, as in the report
@@ -194,12 +207,13 @@ def collect_runs(
     workers: int,
     objects_root: Path,
     extra: Extra | None = None,
+    model_store: Path = Path("model_store"),
 ) -> tuple[dict[str, list[dict[str, Any]]], list[str]]:
     """:func:`collect` over several runs: every trial by set, and the sets in report order."""
     by_set: dict[str, list[dict[str, Any]]] = {}
     sets: list[str] = []
     for path in results:
-        trials, run_sets = collect(path, method, workers, objects_root, extra)
+        trials, run_sets = collect(path, method, workers, objects_root, extra, model_store)
         for trial in trials:
             by_set.setdefault(trial["set"], []).append(trial)
         sets += [s for s in run_sets if s not in sets]
@@ -213,6 +227,9 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="ffhflow-lvm@7")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--objects-root", type=Path, default=Path("data/objects"))
+    parser.add_argument(
+        "--model-store", type=Path, default=Path("model_store"), help="where --method is"
+    )
 
 
 def passes(trial: Mapping[str, Any], rule: ClosingRule) -> np.ndarray:
@@ -267,7 +284,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--save", type=Path, default=None, help="also write every trial's check here (JSON)"
     )
     args = parser.parse_args(argv)
-    by_set, sets = collect_runs(args.results, args.method, args.workers, args.objects_root)
+    by_set, sets = collect_runs(
+        args.results, args.method, args.workers, args.objects_root, model_store=args.model_store
+    )
     if args.save is not None:
         args.save.write_text(json.dumps({"sets": sets, "trials": by_set}))
     unmatched = sum(t.get("unmatched", 0) for ts in by_set.values() for t in ts)

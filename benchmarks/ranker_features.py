@@ -57,7 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--save", type=Path, required=True)
     args = parser.parse_args(argv)
     by_set, sets = collect_runs(
-        args.results, args.method, args.workers, args.objects_root, geometry
+        args.results, args.method, args.workers, args.objects_root, geometry, args.model_store
     )
     sources = [{"path": str(p), "sha256": sha256_file(p)} for p in args.results]
     args.save.write_text(

@@ -148,10 +148,18 @@ class CollisionFlags:
     Attributes:
         in_collision: (K,) bool.
         contacts: Per grasp, the (hand link, scene part) pairs that touch.
+        backoff_m: (K,) [m] how far each palm was moved back along its approach axis to
+            free it (manifest ``ranking.backoff``, :mod:`service.pipeline.backoff`); 0 =
+            served where the model put it; None = the model backs nothing off.
     """
 
     in_collision: BoolArray
     contacts: tuple[tuple[tuple[str, str], ...], ...]
+    backoff_m: Float64Array | None = None
+
+    def backoff_of(self, index: int) -> float:
+        """[m] grasp ``index``'s back-off (0 when the model backs nothing off)."""
+        return 0.0 if self.backoff_m is None else float(self.backoff_m[index])
 
 
 @dataclass(frozen=True)
@@ -266,6 +274,11 @@ class ModelInfo:
     shape_bank: bool = False
     """Whether the version has a shape bank (manifest ``uncertainty.shape_bank``): it reports
     ``ObjectUncertainty.shape_distance_m`` and sets the OOD flag from it."""
+    backoff_max_m: float = 0.0
+    """[m] the largest back-off of colliding samples (manifest ``ranking.backoff``); 0 =
+    the version backs nothing off."""
+    backoff_step_m: float = 0.0
+    """[m] the back-off's step (0 without a back-off)."""
 
 
 @dataclass(frozen=True)

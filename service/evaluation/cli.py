@@ -161,6 +161,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     closing.add_argument("--note", default=None, help="why (recorded in ranking.closing.tuned)")
     closing.set_defaults(_action=_closing)
 
+    backoff = sub.add_parser(
+        "backoff",
+        help="derive a model version that backs colliding samples off until free (same files)",
+        description="derive a model version whose colliding samples are moved back along their "
+        "approach axis, step by step, to their first collision-free placement "
+        "(service.pipeline.backoff): the files are copied byte for byte, the manifest gets "
+        "ranking.backoff and a derived_from entry",
+    )
+    _derive_arguments(backoff)
+    backoff.add_argument("--step", type=float, default=0.005, help="[m] per try (0.005)")
+    backoff.add_argument("--max", type=float, default=0.02, help="[m] largest back-off (0.02)")
+    backoff.add_argument("--note", default=None, help="why (recorded in ranking.backoff.tuned)")
+    backoff.set_defaults(_action=_backoff)
+
 
 def _run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
@@ -316,6 +330,27 @@ def _closing(args: argparse.Namespace) -> int:
     reach = "no reach test" if margin is None else f"reach margin {margin:g} m"
     sys.stdout.write(
         f"{path}: closing check, at least {args.min_fingers} fingers, {reach} (files of {source})\n"
+    )
+    return 0
+
+
+def _backoff(args: argparse.Namespace) -> int:
+    from service.evaluation.manifest_edit import derive_version
+    from service.evaluation.methods import method_directory
+
+    source = method_directory(args.model, args.model_store)
+    target = (args.to_store or args.model_store) / source.parent.name / args.to
+
+    def edit(data: dict[str, Any]) -> None:
+        block: dict[str, Any] = {"step_m": args.step, "max_m": args.max}
+        if args.note:
+            block["tuned"] = {"note": args.note}
+        data["ranking"]["backoff"] = block
+
+    path = derive_version(source, target, edit, changed="ranking.backoff")
+    sys.stdout.write(
+        f"{path}: colliding samples backed off in steps of {args.step:g} m up to "
+        f"{args.max:g} m (files of {source})\n"
     )
     return 0
 

@@ -83,6 +83,8 @@ class Candidates:
         collision_ms: Wall time [ms] of the collision check.
         closing_ms: Wall time [ms] of the closing check (part of ``ranked_ms``: it orders
             the grasps; 0 for a model without one).
+        backoff_m: (K,) [m] how far the pipeline backed each grasp off to free it (manifest
+            ``ranking.backoff``); None for a method that backs nothing off.
     """
 
     grasps: GraspBatch
@@ -100,6 +102,7 @@ class Candidates:
     shape_distance_m: float = math.nan
     out_of_distribution: bool | None = None
     ood_source: str | None = None
+    backoff_m: Float64Array | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.grasps)
@@ -202,10 +205,16 @@ class PipelineMethod:
         result = self.pipeline.generate(request)
         wall_ms = (time.perf_counter() - start) * 1e3
         collision_ms = float(result.timings_ms.get("collision", 0.0))
-        prior = self._prior_log_probs(
-            points, result.grasps, result.scores.grasp_log_likelihood, seed, num_samples
-        )
         assert result.collision is not None
+        backoff = result.collision.backoff_m
+        prior = self._prior_log_probs(
+            points,
+            result.grasps,
+            result.scores.grasp_log_likelihood,
+            seed,
+            num_samples,
+            backoff_m=backoff,
+        )
         return Candidates(
             grasps=result.grasps,
             evaluator_prob=np.asarray(result.scores.evaluator_success_prob, dtype=np.float64),
@@ -222,6 +231,7 @@ class PipelineMethod:
             shape_distance_m=float(result.object.shape_distance_m),
             out_of_distribution=bool(result.object.out_of_distribution),
             ood_source=str(result.object.ood_source),
+            backoff_m=None if backoff is None else np.asarray(backoff, dtype=np.float64),
         )
 
     def _prior_log_probs(
@@ -231,12 +241,15 @@ class PipelineMethod:
         ranked_log_pg: Float64Array,
         seed: int,
         num_samples: int,
+        *,
+        backoff_m: Float64Array | None = None,
     ) -> Float64Array:
         """(K,) log p(z | x) of each ranked grasp's latent (NaN for the cnf).
 
         Re-runs encoder and flows with the request's seed (the pipeline is deterministic for
         a seed) and matches every ranked grasp to its sample by its Grasp Flow log-density,
-        checked against the decoded position.
+        checked against the decoded position (before the back-off ``backoff_m`` moved it
+        along its palm +z, when the model backs off).
 
         Raises:
             GraspServiceError: A ranked grasp matches no recomputed sample.
@@ -263,12 +276,15 @@ class PipelineMethod:
         lookup: dict[float, list[int]] = {}
         for index, value in enumerate(flows.grasp_log_prob.tolist()):
             lookup.setdefault(value, []).append(index)
+        unmoved = ranked.translations
+        if backoff_m is not None:
+            unmoved = unmoved - np.asarray(backoff_m)[:, None] * ranked.rotations[:, :, 2]
         prior = np.zeros(len(ranked))
         for rank, value in enumerate(np.asarray(ranked_log_pg, dtype=np.float64).tolist()):
             matches = [
                 i
                 for i in lookup.get(value, [])
-                if np.allclose(positions[i], ranked.translations[rank], atol=1e-6)
+                if np.allclose(positions[i], unmoved[rank], atol=1e-6)
             ]
             if not matches:
                 raise GraspServiceError(

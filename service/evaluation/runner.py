@@ -277,6 +277,11 @@ def _method_record(
             "in_collision": [bool(v) for v in candidates.in_collision],
             "visible_fraction": _numbers(visible, 4),
             "approach_alignment": _numbers(alignment, 4),
+            **(
+                {}
+                if candidates.backoff_m is None
+                else {"backoff_m": _numbers(candidates.backoff_m, 4)}
+            ),
         },
         "variants": executions,
         "labelled_random": extra,

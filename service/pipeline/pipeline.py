@@ -20,6 +20,10 @@ Stages (engineering guide 1; each a small function in its own module, timed here
    request's plane, boxes and (optionally) its own cloud (:mod:`.collision`); with
    ``collision_free_only`` every ranked sample is checked and the best ``top_k`` free ones
    are kept (the scores stay those over all samples: only the selection changes);
+   **backoff** (when the manifest has ``ranking.backoff``): each checked grasp in collision
+   is moved back along its approach axis to its first free placement, if any within
+   ``max_m`` (:mod:`.backoff`; ``collision.backoff_m`` says how far), before anything below
+   looks at it;
    **closing** (when the manifest has ``ranking.closing`` and the scene uses the cloud):
    the collision-free grasps whose fingers close onto the cloud with enough fingers, and
    that reach down far enough, move ahead of the others (:mod:`.closing`), the score order
@@ -68,6 +72,7 @@ from service.geometry.grasps import GraspBatch
 from service.geometry.rotations import check_transform
 from service.hand.joints import JOINT_NAMES_15, LOWER_15, UPPER_15, check_joint_limits
 from service.pipeline import decoding, ranking, sampling, uncertainty
+from service.pipeline.backoff import BackoffRule, back_off
 from service.pipeline.closing import ClosingCheck, ClosingRule, check_closing, preferred_order
 from service.pipeline.collision import (
     DEFAULT_CLOUD_RADIUS,
@@ -303,10 +308,11 @@ def first_free(flags: CollisionFlags, k: int) -> IntArray:
 
 
 def take_flags(flags: CollisionFlags, positions: IntArray) -> CollisionFlags:
-    """The flags (and contacts) of the entries at ``positions``, in that order."""
+    """The flags (contacts, back-offs) of the entries at ``positions``, in that order."""
     return CollisionFlags(
         in_collision=flags.in_collision[positions],
         contacts=tuple(flags.contacts[int(i)] for i in positions),
+        backoff_m=None if flags.backoff_m is None else flags.backoff_m[positions],
     )
 
 
@@ -406,6 +412,10 @@ class GraspPipeline:
             None
             if closing is None
             else ClosingRule(closing.min_fingers, reach_margin_m=closing.reach_margin_m)
+        )
+        backoff = manifest.ranking.backoff
+        self.backoff_rule: BackoffRule | None = (
+            None if backoff is None else BackoffRule(backoff.step_m, backoff.max_m)
         )
         self.view_ranker = manifest.ranking.view_ranker
         self.feature_set = 1
@@ -623,6 +633,7 @@ class GraspPipeline:
                 )
                 if ranks_views:  # verdicts of every sample; contacts once the top_k are known
                     collision = check_collisions(best, scene, report_links=False)
+                    best, collision = self._back_off(scene, best, collision)
                 else:
                     order, best, collision = self._collide(valid, scene, order, best)
             if self.closing_rule is not None and scene.cloud is not None:
@@ -643,11 +654,13 @@ class GraspPipeline:
                         order[keep], best[keep], closing.take(keep), view_rank[keep]
                     )  # fmt: skip
                 with timer.stage("collision"):
-                    collision = (
-                        take_flags(collision, keep)
-                        if valid.collision_free_only  # free: no contact to report
-                        else check_collisions(best, scene)
-                    )
+                    kept = take_flags(collision, keep)
+                    if not valid.collision_free_only:  # free: no contact to report
+                        checked = check_collisions(best, scene)
+                        kept = CollisionFlags(
+                            checked.in_collision, checked.contacts, kept.backoff_m
+                        )
+                    collision = kept
         with timer.stage("transform"):
             target = np.eye(4) if valid.target is None else valid.target
             out = best.transformed(target, frame_id=valid.response_frame)
@@ -687,12 +700,44 @@ class GraspPipeline:
         ``order``); with ``collision_free_only`` the first ``top_k`` free grasps only, with
         their indices and flags."""
         if not valid.collision_free_only:
-            return order, best, check_collisions(best, scene)
+            best, collision = self._back_off(scene, best, check_collisions(best, scene))
+            return order, best, collision
         # Only free grasps come back, so no contact is ever reported: the boolean check
         # (several times cheaper than listing every touching link of every sample) suffices.
         collision = check_collisions(best, scene, report_links=False)
+        best, collision = self._back_off(scene, best, collision)
         keep = first_free(collision, valid.top_k)
         return order[keep], best[keep], take_flags(collision, keep)
+
+    def _back_off(
+        self, scene: CollisionScene, best: GraspBatch, flags: CollisionFlags
+    ) -> tuple[GraspBatch, CollisionFlags]:
+        """With ``ranking.backoff``: each colliding grasp moved back along its approach axis
+        to its first free placement (:mod:`.backoff`); the freed ones lose their contacts.
+        Without it, ``best`` and ``flags`` unchanged."""
+        if self.backoff_rule is None:
+            return best, flags
+        if not flags.in_collision.any():
+            return best, CollisionFlags(flags.in_collision, flags.contacts, np.zeros(len(best)))
+        moved = back_off(
+            best.as_matrices(),
+            best.joints_in_order(JOINT_NAMES_15),
+            flags.in_collision,
+            scene,
+            self.backoff_rule,
+        )
+        grasps = GraspBatch(
+            moved.palm_poses[:, :3, :3],
+            moved.palm_poses[:, :3, 3],
+            best.joints,
+            best.frame_id,
+            best.joint_names,
+        )
+        contacts = tuple(
+            () if freed else links
+            for freed, links in zip(moved.backoff_m > 0, flags.contacts, strict=True)
+        )
+        return grasps, CollisionFlags(moved.in_collision, contacts, moved.backoff_m)
 
     def _closing(
         self, scene: CollisionScene, order: IntArray, best: GraspBatch, flags: CollisionFlags
@@ -738,6 +783,7 @@ class GraspPipeline:
                 probability[order],
                 ranked.grasp_log_prob[order],  # NaN (the cVAE) counts as 0 there
                 version=self.feature_set,
+                backoff_m=flags.backoff_m,
             )
             out = self.graphs.run(self.view_ranker.graph, {"features": features})["score"]
             score[check.checked] = out.astype(np.float64)

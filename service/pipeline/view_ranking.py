@@ -16,9 +16,11 @@ all computed from the request itself:
 - the evaluator's logit, and the evaluator logit and Grasp Flow log-density as z-scores
   over the view's checked grasps (a view-relative rank signal), and the closing rule's
   verdict;
-- in feature set 2 only (:data:`LOCAL_FEATURES`): the open hand's clearance to the observed
+- in feature sets 2 and 3 (:data:`LOCAL_FEATURES`): the open hand's clearance to the observed
   cloud and how the cloud fills a 3 x 3 x 3 grid of the grasp region (finer than the region's
-  mean point).
+  mean point);
+- in feature set 3 (:data:`BACKOFF_FEATURES`): how far the back-off moved the grasp
+  (:mod:`service.pipeline.backoff`; its evaluator score is the unmoved sample's).
 
 Feature sets are versioned (:data:`FEATURE_SETS`): a ranker's manifest lists the names it
 was fitted on, and the server computes whichever known set that is.
@@ -93,12 +95,17 @@ LOCAL_FEATURES: tuple[str, ...] = (
         for k in range(GRID_CELLS)
     ),
 )
+BACKOFF_FEATURES: tuple[str, ...] = ("backoff_m",)
+"""[m] the grasp's back-off (0 for a grasp served where the model put it)."""
+
 FEATURE_SETS: dict[int, tuple[str, ...]] = {
     1: GEOMETRY_FEATURES + SCORE_FEATURES,
     2: GEOMETRY_FEATURES + SCORE_FEATURES + LOCAL_FEATURES,
+    3: GEOMETRY_FEATURES + SCORE_FEATURES + LOCAL_FEATURES + BACKOFF_FEATURES,
 }
 """The view ranker's inputs by feature-set version, in column order (a manifest's
-``ranking.view_ranker.features`` must equal one of them). Set 1 is lvm/9's and cVAE/4's."""
+``ranking.view_ranker.features`` must equal one of them). Set 1 is lvm/9's and cVAE/4's,
+set 2 lvm/11's and cVAE/6's, set 3 adds the back-off."""
 
 FEATURE_NAMES: tuple[str, ...] = FEATURE_SETS[1]
 """Feature set 1 (kept as the name older code and manifests use)."""
@@ -253,9 +260,10 @@ def view_features(
     grasp_log_prob: Float64Array,
     passes: np.ndarray,
     local: Float64Array | None = None,
+    backoff_m: Float64Array | None = None,
 ) -> Float32Array:
-    """(K, F) float32 features of one view's K checked grasps: feature set 1, or set 2 with
-    ``local``.
+    """(K, F) float32 features of one view's K checked grasps: feature set 1, set 2 with
+    ``local``, set 3 with ``local`` and ``backoff_m``.
 
     Arguments:
         geometry: (K, 21) :func:`geometry_features`.
@@ -263,6 +271,7 @@ def view_features(
         grasp_log_prob: (K,) Grasp Flow log-density (z-scored over the K).
         passes: (K,) bool, the closing rule's verdict.
         local: (K, 29) :func:`local_features`, appended (feature set 2).
+        backoff_m: (K,) [m] the grasps' back-offs, appended after ``local`` (feature set 3).
     """
     prob = np.clip(np.asarray(evaluator_prob, dtype=np.float64), 1e-4, 1.0 - 1e-4)
     logit = np.log(prob / (1.0 - prob))
@@ -270,6 +279,8 @@ def view_features(
     columns = [geometry, logit, _z(logit), _z(log_pg), np.asarray(passes, dtype=np.float64)]
     if local is not None:
         columns.append(local)
+    if backoff_m is not None:
+        columns.append(np.asarray(backoff_m, dtype=np.float64))
     out: Float32Array = np.column_stack(columns).astype(np.float32)
     return out
 
@@ -282,16 +293,20 @@ def check_view_features(
     evaluator_prob: Float64Array,
     grasp_log_prob: Float64Array,
     version: int = 1,
+    backoff_m: Float64Array | None = None,
 ) -> Float32Array:
     """(C, F) features of feature set ``version`` of the C grasps the closing check checked
-    (in their order); ``joints`` (K, 15) [rad], in ``JOINT_NAMES_15`` order, are read by set 2
-    only."""
+    (in their order); ``joints`` (K, 15) [rad], in ``JOINT_NAMES_15`` order, are read by sets 2
+    and 3, ``backoff_m`` (K,) [m] by set 3 (None: nothing was backed off, all 0)."""
     feature_names(version)  # a known set
     rows = np.flatnonzero(check.checked)
     geometry = geometry_features(palm_poses[rows], check.closure_rad[rows], scene)
     local = local_features(palm_poses[rows], joints[rows], scene) if version >= 2 else None
+    moved = None
+    if version >= 3:
+        moved = np.zeros(len(rows)) if backoff_m is None else np.asarray(backoff_m)[rows]
     return view_features(
-        geometry, evaluator_prob[rows], grasp_log_prob[rows], check.passes[rows], local
+        geometry, evaluator_prob[rows], grasp_log_prob[rows], check.passes[rows], local, moved
     )
 
 

@@ -252,6 +252,12 @@ class Collision(BaseModel):
     in_collision: bool
     links: list[str] = Field(description="Hand links in collision.")
     contacts: list[Contact]
+    backoff_m: float = Field(
+        default=0.0,
+        description="[m] how far the palm was moved back along its approach axis "
+        "(palm_link +z) to free it (the model's ranking.backoff; docs/api.md, 'Back-off'); "
+        "0 = where the model put it. palm_pose is the moved pose.",
+    )
 
 
 class ClosingOut(BaseModel):
@@ -489,6 +495,13 @@ class ClosingRuleOut(BaseModel):
     )
 
 
+class BackoffOut(BaseModel):
+    """The model's back-off of colliding samples (manifest ``ranking.backoff``)."""
+
+    step_m: float = Field(description="[m] distance added per try.")
+    max_m: float = Field(description="[m] largest back-off tried.")
+
+
 class ModelOut(BaseModel):
     """One served model version."""
 
@@ -521,6 +534,11 @@ class ModelOut(BaseModel):
         description="Has a shape bank (uncertainty.shape_bank): generate and evaluate report "
         "object.shape_distance_m and shape_percentile, and the bank sets "
         "object.out_of_distribution.",
+    )
+    backoff: BackoffOut | None = Field(
+        default=None,
+        description="The back-off of colliding samples (ranking.backoff; docs/api.md "
+        "'Back-off'); null: none.",
     )
 
 

@@ -175,6 +175,21 @@ class ClosingEntry(_Block):
     reach_margin_m: float | None = Field(default=0.01, ge=-0.1, le=0.1)
 
 
+class BackoffEntry(_Block):
+    """The back-off of colliding samples (:mod:`service.pipeline.backoff`): each sample in
+    collision is moved back along its approach axis in steps of ``step_m`` up to ``max_m``
+    and served from its first collision-free placement (absent: colliding samples stay)."""
+
+    step_m: float = Field(gt=0.0, le=0.05)
+    max_m: float = Field(gt=0.0, le=0.1)
+
+    @model_validator(mode="after")
+    def _step_within_max(self) -> BackoffEntry:
+        if self.step_m > self.max_m:
+            raise ValueError(f"step_m {self.step_m} is larger than max_m {self.max_m}")
+        return self
+
+
 class ViewRankerEntry(_Block):
     """The learned order of a view's collision-free grasps (``service.pipeline.view_ranking``):
     the graph that scores them, the feature names in its input's column order, and how it
@@ -196,12 +211,14 @@ class RankingEntry(_Block):
     """score = epsilon * evaluator + (1 - epsilon) * minmax(log p(g | z)); with ``closing``
     the grasps that pass the closing check are served ahead of the others (absent from
     older manifests: the score order alone); with ``view_ranker`` (which needs ``closing``)
-    the checked grasps are served in the view ranker's order instead."""
+    the checked grasps are served in the view ranker's order instead; with ``backoff``
+    colliding samples are first backed off until free, when a scene is given."""
 
     epsilon: float = Field(ge=0.0, le=1.0)
     placeholder: bool = False
     closing: ClosingEntry | None = None
     view_ranker: ViewRankerEntry | None = None
+    backoff: BackoffEntry | None = None
 
 
 class SamplingEntry(_Block):

@@ -298,6 +298,7 @@ class ModelStore:
         except InvalidInput:
             joint_names = ()
         closing = manifest.ranking.closing
+        backoff = manifest.ranking.backoff
         return ModelInfo(
             name=entry.name,
             version=entry.version,
@@ -318,6 +319,8 @@ class ModelStore:
             closing_reach_margin_m=None if closing is None else closing.reach_margin_m,
             view_ranker=manifest.ranking.view_ranker is not None,
             shape_bank=manifest.uncertainty.shape_bank is not None,
+            backoff_max_m=0.0 if backoff is None else backoff.max_m,
+            backoff_step_m=0.0 if backoff is None else backoff.step_m,
         )
 
     def default_name(self) -> str | None:

@@ -101,11 +101,17 @@ def trial_from_record(record: Mapping[str, Any], rule: ClosingRule, version: int
     if not labels:
         return Trial(features=np.zeros((0, width), np.float32), labels=())
     geometry = _columns(record, "features", len(labels), len(GEOMETRY_FEATURES))
-    local = None
+    local = backoff = None
     if version >= 2:
         local = _columns(record, "local", len(labels), len(LOCAL_FEATURES))
+    if version >= 3:  # runs of a model without a back-off saved none: nothing moved
+        backoff = np.asarray(record.get("backoff_m", np.zeros(len(labels))), dtype=np.float64)
+        if backoff.shape != (len(labels),):
+            raise ValueError(f"backoff_m: {backoff.shape}, expected ({len(labels)},)")
     passes = rule.passes(record["fingers"], record["above_top_m"])
-    features = view_features(geometry, record["evaluator"], record["grasp_ll"], passes, local)
+    features = view_features(
+        geometry, record["evaluator"], record["grasp_ll"], passes, local, backoff
+    )
     return Trial(features=features, labels=tuple(labels))
 
 

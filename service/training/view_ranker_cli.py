@@ -5,9 +5,10 @@ model version (``service.training.view_ranker``; docs/evaluation.md, "The view r
         --to model_store/ffhflow-lvm/9 [--sets train] [--feature-set 1] [--hidden 32] \\
         [--l2 1e-3] [--steps 1000] [--seed 0] [--members 1] [--cross-validate]
 
-``--features`` comes from ``python -m benchmarks.ranker_features`` on label-free runs. Only
-``--sets`` are fitted on (default: ``train``); the file's other sets are scored after the
-fit, for the record. torch is imported only when the command runs.
+``--features`` comes from ``python -m benchmarks.ranker_features`` on label-free runs (one
+file per method; several files are fitted on together, each set taken from every file that
+has it). Only ``--sets`` are fitted on (default: ``train``); the files' other sets are scored
+after the fit, for the record. torch is imported only when the command runs.
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options on ``parser``."""
-    parser.add_argument("--features", required=True, type=Path, help="benchmarks.ranker_features")
+    parser.add_argument(
+        "--features", required=True, type=Path, nargs="+", help="benchmarks.ranker_features"
+    )
     parser.add_argument("--from", dest="source", required=True, type=Path, help="model version")
     parser.add_argument("--to", dest="target", required=True, type=Path, help="new version")
     parser.add_argument("--sets", nargs="+", default=["train"], help="sets to fit on")
@@ -58,13 +61,25 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         members=args.members,
     )
-    saved = json.loads(args.features.read_text())
-    trials = vr.trials_of(saved, args.sets, rule, args.feature_set)
+    files = [(path, json.loads(path.read_text())) for path in args.features]
+    missing = [s for s in args.sets if not any(s in saved["sets"] for _, saved in files)]
+    if missing:
+        raise SystemExit(f"--sets: {missing} in none of the features files")
+    trials = [
+        trial
+        for _, saved in files
+        for trial in vr.trials_of(
+            saved, [s for s in args.sets if s in saved["sets"]], rule, args.feature_set
+        )
+    ]
+    one = len(files) == 1  # one file: the keys older manifests have
     training: dict[str, object] = {
-        "features_file": args.features.name,
-        "features_sha256": sha256_file(args.features),
-        "sources": saved.get("sources", []),
-        "method": saved.get("method"),
+        "features_file": args.features[0].name if one else [p.name for p in args.features],
+        "features_sha256": sha256_file(args.features[0])
+        if one
+        else [sha256_file(p) for p in args.features],
+        "sources": [s for _, saved in files for s in saved.get("sources", [])],
+        "method": files[0][1].get("method") if one else [f.get("method") for _, f in files],
         "sets": list(args.sets),
         "feature_set": args.feature_set,
         "trials": len(trials),
@@ -75,13 +90,15 @@ def run(args: argparse.Namespace) -> int:
         training["cross_validated_pct"] = round(vr.cross_validated(trials, config), 2)
     model = vr.fit(trials, config)
     training["served_success_fitted_pct"] = round(vr.served_rate(model, trials), 2)
-    for name in saved["sets"]:
-        if name not in args.sets:
-            held = vr.trials_of(saved, [name], rule, args.feature_set)
-            sys.stdout.write(
-                f"{name}: {len(held)} views, in order {vr.served_rate(None, held):.1f} %, "
-                f"ranked {vr.served_rate(model, held):.1f} % (offline, from the run's labels)\n"
-            )
+    for path, saved in files:
+        for name in saved["sets"]:
+            if name not in args.sets:
+                held = vr.trials_of(saved, [name], rule, args.feature_set)
+                sys.stdout.write(
+                    f"{path.name} {name}: {len(held)} views, in order "
+                    f"{vr.served_rate(None, held):.1f} %, ranked "
+                    f"{vr.served_rate(model, held):.1f} % (offline, from the run's labels)\n"
+                )
     vr.add_view_ranker(
         model,
         args.source,

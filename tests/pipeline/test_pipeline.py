@@ -587,3 +587,78 @@ def test_evaluate_reports_the_closing_check_in_the_callers_order(closing_pipelin
     for pipeline, spec in ((plain, scene), (closing, None), (closing, no_cloud)):
         other = pipeline.evaluate(dataclasses.replace(ask, scene=spec))
         assert other.closing is None and "closing" not in other.timings_ms
+
+
+# ---------------------------------------------------------------------- back-off
+
+
+def with_backoff(pipeline, step=0.005, most=0.03):
+    from service.runtime.manifest import BackoffEntry
+
+    ranking = pipeline.manifest.ranking.model_copy(
+        update={"backoff": BackoffEntry(step_m=step, max_m=most)}
+    )
+    manifest = pipeline.manifest.model_copy(update={"ranking": ranking})
+    return GraspPipeline(manifest, pipeline.graphs, basis=pipeline.encoder.basis)
+
+
+def table_and_cloud(view):
+    point, normal = view["table"]
+    return SceneSpec(support_plane_point=point, support_plane_normal=normal, use_cloud=True)
+
+
+def test_backoff_moves_only_colliding_grasps_along_their_approach_axis(lvm_pipeline, view):
+    backing = with_backoff(lvm_pipeline)
+    ask = request(view, scene=table_and_cloud(view), num_samples=80, top_k=80)
+    plain, moved = lvm_pipeline.generate(ask), backing.generate(ask)
+    assert plain.collision is not None and plain.collision.backoff_m is None
+    assert moved.collision is not None and moved.collision.backoff_m is not None
+    distance = moved.collision.backoff_m
+    freed = distance > 0
+    assert freed.any() and (~freed).any(), "the tiny model should give both kinds"
+    # the same samples in the same order (no closing check): only the freed ones moved
+    assert plain.collision.in_collision[freed].all()
+    assert not moved.collision.in_collision[freed].any()
+    assert all(moved.collision.contacts[i] == () for i in np.flatnonzero(freed))
+    np.testing.assert_array_equal(
+        moved.collision.in_collision[~freed], plain.collision.in_collision[~freed]
+    )
+    np.testing.assert_array_equal(moved.grasps.rotations, plain.grasps.rotations)
+    np.testing.assert_array_equal(moved.grasps.joints, plain.grasps.joints)
+    expected = plain.grasps.translations + distance[:, None] * plain.grasps.rotations[:, :, 2]
+    np.testing.assert_allclose(moved.grasps.translations, expected, atol=1e-12)
+    steps = distance[freed] / 0.005
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    assert distance.max() <= 0.03 + 1e-12
+    # and the moved grasps are free in a fresh check of the served poses
+    from service.pipeline.pipeline import check_collisions, collision_scene
+
+    scene = collision_scene(ask.scene, np.asarray(view["points"], dtype=np.float64))
+    again = check_collisions(moved.grasps, scene, report_links=False)
+    np.testing.assert_array_equal(again.in_collision, moved.collision.in_collision)
+
+
+def test_backoff_gives_collision_free_only_more_grasps(lvm_pipeline, view):
+    backing = with_backoff(lvm_pipeline)
+    ask = request(
+        view, scene=table_and_cloud(view), num_samples=80, top_k=80, collision_free_only=True
+    )
+    plain, moved = lvm_pipeline.generate(ask), backing.generate(ask)
+    assert moved.collision is not None and moved.collision.backoff_m is not None
+    assert len(moved.grasps) > len(plain.grasps)
+    assert not moved.collision.in_collision.any()
+    assert (moved.collision.backoff_m > 0).any()
+
+
+def test_backoff_needs_a_scene_and_leaves_evaluate_alone(lvm_pipeline, view):
+    backing = with_backoff(lvm_pipeline)
+    no_scene = backing.generate(request(view))
+    np.testing.assert_array_equal(
+        no_scene.grasps.translations, lvm_pipeline.generate(request(view)).grasps.translations
+    )
+    grasps = lvm_pipeline.generate(request(view, top_k=5)).grasps
+    asked = EvaluateRequest(points=view["points"], grasps=grasps, scene=table_and_cloud(view))
+    mine, theirs = backing.evaluate(asked), lvm_pipeline.evaluate(asked)
+    assert mine.collision is not None and theirs.collision is not None
+    np.testing.assert_array_equal(mine.collision.in_collision, theirs.collision.in_collision)
+    assert mine.collision.backoff_m is None

@@ -124,6 +124,14 @@ def test_check_view_features_take_the_checked_grasps_of_a_closing_check():
     np.testing.assert_allclose(
         second[:, len(FEATURE_NAMES) :], local_features(poses[:2], joints[:2], scene), rtol=1e-6
     )
+    third = check_view_features(
+        check, poses, joints, scene, prob, log_pg, version=3, backoff_m=np.array([0.01, 0, 0.02])
+    )
+    assert third.shape == (2, len(FEATURE_SETS[3]))
+    np.testing.assert_array_equal(third[:, :-1], second)
+    np.testing.assert_allclose(third[:, -1], [0.01, 0.0])  # the checked grasps' back-offs
+    unmoved = check_view_features(check, poses, joints, scene, prob, log_pg, version=3)
+    np.testing.assert_array_equal(unmoved[:, -1], [0.0, 0.0])  # no back-off: nothing moved
     with pytest.raises(ValueError, match="feature set"):
         check_view_features(check, poses, joints, scene, prob, log_pg, version=9)
 
@@ -167,7 +175,9 @@ def test_local_features_measure_the_clearance_and_fill_the_grid():
 
 def test_feature_sets_are_versioned():
     assert feature_set(FEATURE_NAMES) == 1 and feature_set(list(FEATURE_SETS[2])) == 2
+    assert feature_set(FEATURE_SETS[3]) == 3 and FEATURE_SETS[3][-1] == "backoff_m"
     assert FEATURE_SETS[2][: len(FEATURE_NAMES)] == FEATURE_NAMES
+    assert FEATURE_SETS[3][: len(FEATURE_SETS[2])] == FEATURE_SETS[2]
     assert feature_set(FEATURE_NAMES[:-1]) is None
 
 

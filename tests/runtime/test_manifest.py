@@ -200,3 +200,20 @@ def test_a_shape_bank_entry_is_checked(raw):
     ):
         with pytest.raises(InvalidInput, match=fragment):
             parse_manifest(data)
+
+
+def test_a_backoff_entry_is_checked(raw):
+    assert parse_manifest(raw).ranking.backoff is None  # older manifests: no back-off
+    data = copy.deepcopy(raw)
+    data["ranking"]["backoff"] = {"step_m": 0.005, "max_m": 0.02}
+    backoff = parse_manifest(data).ranking.backoff
+    assert backoff is not None and (backoff.step_m, backoff.max_m) == (0.005, 0.02)
+    for block, fragment in (
+        ({"step_m": 0.03, "max_m": 0.02}, "larger than max_m"),
+        ({"step_m": 0.0, "max_m": 0.02}, "step_m"),
+        ({"step_m": 0.005, "max_m": 0.5}, "max_m"),
+        ({"step_m": 0.005}, "max_m"),
+    ):
+        data["ranking"]["backoff"] = block
+        with pytest.raises(InvalidInput, match=fragment):
+            parse_manifest(data)

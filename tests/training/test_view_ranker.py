@@ -282,3 +282,91 @@ def test_a_short_answer_is_the_head_of_the_full_ranking(ranked_store, ycb_dir):
     # contacts are listed for the returned grasps in collision
     colliding = np.flatnonzero(full.collision.in_collision)
     assert len(colliding) and all(full.collision.contacts[i] for i in colliding)
+
+
+# ---------------------------------------------------------------------- features files
+
+
+def _features_file(path, seed, sets, *, backoff):
+    """A ``benchmarks.ranker_features`` file of random trials: each candidate lifts when its
+    first geometry column is high; with ``backoff`` each record carries ``backoff_m``."""
+    from service.pipeline.view_ranking import GEOMETRY_FEATURES
+
+    rng = np.random.default_rng(seed)
+    trials = {}
+    for name in sets:
+        records = []
+        for _ in range(12):
+            count = 8
+            geometry = rng.normal(size=(count, len(GEOMETRY_FEATURES)))
+            record = {
+                "set": name,
+                "labels": ["success" if g > 0.8 else "failure" for g in geometry[:, 0]],
+                "features": geometry.tolist(),
+                "local": rng.normal(size=(count, len(LOCAL_FEATURES))).tolist(),
+                "fingers": rng.integers(0, 6, count).tolist(),
+                "above_top_m": rng.normal(0.0, 0.01, count).tolist(),
+                "evaluator": rng.uniform(0.05, 0.95, count).tolist(),
+                "grasp_ll": rng.normal(size=count).tolist(),
+            }
+            if backoff:
+                record["backoff_m"] = (0.005 * rng.integers(0, 5, count)).tolist()
+            records.append(record)
+        trials[name] = records
+    path.write_text(
+        json.dumps(
+            {
+                "method": f"m{seed}",
+                "sources": [{"path": f"run{seed}", "sha256": "0" * 64}],
+                "sets": list(sets),
+                "feature_names": list(GEOMETRY_FEATURES),
+                "local_feature_names": list(LOCAL_FEATURES),
+                "trials": trials,
+            }
+        )
+    )
+    return path
+
+
+def test_saved_trials_carry_the_backoff_in_feature_set_3(tmp_path):
+    from service.pipeline.closing import ClosingRule
+
+    rule = ClosingRule(4, reach_margin_m=0.01)
+    moved = json.loads(_features_file(tmp_path / "a.json", 0, ["train"], backoff=True).read_text())
+    plain = json.loads(_features_file(tmp_path / "b.json", 0, ["train"], backoff=False).read_text())
+    third = vr.trials_of(moved, ["train"], rule, 3)
+    second = vr.trials_of(moved, ["train"], rule, 2)
+    assert third[0].features.shape == (8, len(FEATURE_SETS[3]))
+    np.testing.assert_array_equal(third[0].features[:, :-1], second[0].features)
+    np.testing.assert_allclose(third[0].features[:, -1], moved["trials"]["train"][0]["backoff_m"])
+    # a run of a model without a back-off: nothing moved
+    assert np.all(vr.trials_of(plain, ["train"], rule, 3)[0].features[:, -1] == 0.0)
+    moved["trials"]["train"][0]["backoff_m"] = [0.0]
+    with pytest.raises(ValueError, match="backoff_m"):
+        vr.trials_of(moved, ["train"], rule, 3)
+
+
+def test_the_cli_fits_on_the_sets_of_several_features_files(ranked_store, tmp_path, capsys):
+    from service.cli import main
+    from service.runtime.manifest import load_manifest
+
+    store, _, _ = ranked_store
+    old = _features_file(tmp_path / "old.json", 1, ["train", "similar"], backoff=False)
+    new = _features_file(tmp_path / "new.json", 2, ["train", "train_b"], backoff=True)
+    target = tmp_path / "store" / LVM_NAME / "7"
+    args = ["view-ranker", "--features", str(old), str(new), "--from", str(store / LVM_NAME / "2"),
+            "--to", str(target), "--sets", "train", "train_b", "--feature-set", "3",
+            "--hidden", "4", "--steps", "30"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "old.json similar: 12 views" in out
+    training = load_manifest(target).ranking.view_ranker
+    assert training is not None and training.features == FEATURE_SETS[3]
+    record = training.training
+    assert record["trials"] == 36  # train of both files, train_b of the new one
+    assert record["features_file"] == ["old.json", "new.json"]
+    assert len(record["features_sha256"]) == 2 and record["method"] == ["m1", "m2"]
+    missing = ["view-ranker", "--features", str(old), "--from", str(store / LVM_NAME / "2"),
+               "--to", str(tmp_path / "x" / "8"), "--sets", "nowhere"]  # fmt: skip
+    with pytest.raises(SystemExit, match="none of the features files"):
+        main(missing)

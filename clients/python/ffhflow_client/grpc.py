@@ -176,6 +176,7 @@ def _collision(message: pb.Grasp | pb.EvaluatedGrasp) -> dict[str, Any] | None:
         "in_collision": c.in_collision,
         "links": list(c.links),
         "contacts": [{"link": x.link, "other": x.other} for x in c.contacts],
+        "backoff_m": c.backoff_m,
     }
 
 

@@ -168,6 +168,10 @@ class Collision:
     in_collision: bool
     links: tuple[str, ...]
     contacts: tuple[Contact, ...]
+    backoff_m: float = 0.0
+    """[m] how far the server moved the palm back along its approach axis (palm_link +z)
+    to free it (the model's ``ranking.backoff``); 0 = where the model put it. The pose you
+    get is the moved one."""
 
 
 @dataclass(frozen=True)
@@ -446,6 +450,9 @@ class ModelInfo:
     """The version has a shape bank: answers carry ``ObjectUncertainty.shape_distance_m``
     and ``shape_percentile``, and the bank sets ``out_of_distribution`` (False from servers
     that do not say)."""
+    backoff_max_m: float = 0.0
+    """[m] the version backs colliding samples off along their approach axis up to this far
+    (``Collision.backoff_m`` says how far each moved); 0 = no back-off (or not said)."""
 
     def to_dict(self) -> dict[str, Any]:
         return cast(dict[str, Any], _jsonable(dataclasses.asdict(self)))
@@ -542,6 +549,7 @@ def _collision(data: Mapping[str, Any] | None) -> Collision | None:
         in_collision=bool(data["in_collision"]),
         links=tuple(data.get("links", ())),
         contacts=tuple(Contact(c["link"], c["other"]) for c in data.get("contacts", ())),
+        backoff_m=float(data.get("backoff_m", 0.0)),
     )
 
 
@@ -698,4 +706,13 @@ def parse_model(data: Mapping[str, Any]) -> ModelInfo:
         calibration=_calibration(data),
         view_ranker=bool(data.get("view_ranker", False)),
         shape_bank=bool(data.get("shape_bank", False)),
+        backoff_max_m=_backoff_max(data),
     )
+
+
+def _backoff_max(data: Mapping[str, Any]) -> float:
+    """REST sends ``backoff: {step_m, max_m} | null``, gRPC ``backoff_max_m`` (0: none)."""
+    backoff = data.get("backoff")
+    if isinstance(backoff, Mapping):
+        return float(backoff.get("max_m", 0.0))
+    return float(data.get("backoff_max_m", 0.0) or 0.0)

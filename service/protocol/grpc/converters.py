@@ -239,6 +239,7 @@ def _collision(flags: CollisionFlags, index: int) -> pb.Collision:
         in_collision=bool(flags.in_collision[index]),
         links=sorted({link for link, _ in pairs}),
         contacts=[pb.Contact(link=link, other=other) for link, other in pairs],
+        backoff_m=flags.backoff_of(index),
     )
 
 
@@ -384,4 +385,6 @@ def model_to_proto(info: ModelInfo, limits: Limits) -> pb.ModelInfo:
         error=info.error or "",
         view_ranker=info.view_ranker,
         shape_bank=info.shape_bank,
+        backoff_step_m=info.backoff_step_m,
+        backoff_max_m=info.backoff_max_m,
     )

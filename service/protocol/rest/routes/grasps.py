@@ -295,6 +295,7 @@ def _collision(flags: CollisionFlags | None, index: int, links: tuple[str, ...])
         "in_collision": bool(flags.in_collision[index]),
         "links": list(links),
         "contacts": [{"link": link, "other": other} for link, other in flags.contacts[index]],
+        "backoff_m": flags.backoff_of(index),
     }
 
 

@@ -48,6 +48,9 @@ def encode_model(dataplane: DataPlane, info: ModelInfo) -> dict[str, object]:
         },
         "view_ranker": info.view_ranker,
         "shape_bank": info.shape_bank,
+        "backoff": None
+        if info.backoff_max_m == 0.0
+        else {"step_m": info.backoff_step_m, "max_m": info.backoff_max_m},
     }
 
 

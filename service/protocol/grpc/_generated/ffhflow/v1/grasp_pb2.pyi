@@ -155,14 +155,16 @@ class Contact(_message.Message):
     def __init__(self, link: _Optional[str] = ..., other: _Optional[str] = ...) -> None: ...
 
 class Collision(_message.Message):
-    __slots__ = ("in_collision", "links", "contacts")
+    __slots__ = ("in_collision", "links", "contacts", "backoff_m")
     IN_COLLISION_FIELD_NUMBER: _ClassVar[int]
     LINKS_FIELD_NUMBER: _ClassVar[int]
     CONTACTS_FIELD_NUMBER: _ClassVar[int]
+    BACKOFF_M_FIELD_NUMBER: _ClassVar[int]
     in_collision: bool
     links: _containers.RepeatedScalarFieldContainer[str]
     contacts: _containers.RepeatedCompositeFieldContainer[Contact]
-    def __init__(self, in_collision: _Optional[bool] = ..., links: _Optional[_Iterable[str]] = ..., contacts: _Optional[_Iterable[_Union[Contact, _Mapping]]] = ...) -> None: ...
+    backoff_m: float
+    def __init__(self, in_collision: _Optional[bool] = ..., links: _Optional[_Iterable[str]] = ..., contacts: _Optional[_Iterable[_Union[Contact, _Mapping]]] = ..., backoff_m: _Optional[float] = ...) -> None: ...
 
 class Grasp(_message.Message):
     __slots__ = ("id", "rank", "palm_pose", "joint_positions", "joint_positions_20", "scores", "collision", "closing")
@@ -419,7 +421,7 @@ class Limits(_message.Message):
     def __init__(self, max_points: _Optional[int] = ..., max_samples: _Optional[int] = ..., default_num_samples: _Optional[int] = ..., default_top_k: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_grasps_evaluate: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "kind", "ready", "hand", "grasp_frame", "joint_names", "joint_names_20", "epsilon", "max_samples", "input_frame", "scores", "limits", "error", "view_ranker", "shape_bank")
+    __slots__ = ("name", "version", "kind", "ready", "hand", "grasp_frame", "joint_names", "joint_names_20", "epsilon", "max_samples", "input_frame", "scores", "limits", "error", "view_ranker", "shape_bank", "backoff_step_m", "backoff_max_m")
     class ScoresEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -443,6 +445,8 @@ class ModelInfo(_message.Message):
     ERROR_FIELD_NUMBER: _ClassVar[int]
     VIEW_RANKER_FIELD_NUMBER: _ClassVar[int]
     SHAPE_BANK_FIELD_NUMBER: _ClassVar[int]
+    BACKOFF_STEP_M_FIELD_NUMBER: _ClassVar[int]
+    BACKOFF_MAX_M_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     kind: str
@@ -459,7 +463,9 @@ class ModelInfo(_message.Message):
     error: str
     view_ranker: bool
     shape_bank: bool
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., ready: _Optional[bool] = ..., hand: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ..., epsilon: _Optional[float] = ..., max_samples: _Optional[int] = ..., input_frame: _Optional[str] = ..., scores: _Optional[_Mapping[str, str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., error: _Optional[str] = ..., view_ranker: _Optional[bool] = ..., shape_bank: _Optional[bool] = ...) -> None: ...
+    backoff_step_m: float
+    backoff_max_m: float
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., ready: _Optional[bool] = ..., hand: _Optional[str] = ..., grasp_frame: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., joint_names_20: _Optional[_Iterable[str]] = ..., epsilon: _Optional[float] = ..., max_samples: _Optional[int] = ..., input_frame: _Optional[str] = ..., scores: _Optional[_Mapping[str, str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., error: _Optional[str] = ..., view_ranker: _Optional[bool] = ..., shape_bank: _Optional[bool] = ..., backoff_step_m: _Optional[float] = ..., backoff_max_m: _Optional[float] = ...) -> None: ...
 
 class ListModelsResponse(_message.Message):
     __slots__ = ("models",)

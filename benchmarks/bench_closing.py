@@ -1,10 +1,12 @@
-"""Benchmark: what the closing check, the view ranker and the shape bank cost, lvm/7 (none)
-against lvm/8 (the check), lvm/9 (the check and the ranker), lvm/10 (all three) and lvm/11
-(the ranker on feature set 2) in one run.
+"""Benchmark: what the closing check, the view ranker, the shape bank and the back-off cost,
+lvm/7 (none) against lvm/8 (the check), lvm/9 (the check and the ranker), lvm/10 (all three),
+lvm/11 (the ranker on feature set 2), lvm/12 (five networks averaged) and lvm/13 (the
+back-off) in one run.
 
 The versions of the bundled store (the same generator graphs; lvm/8 adds ``ranking.closing``,
 lvm/9 also ``ranking.view_ranker`` and its graph, lvm/10 also ``uncertainty.shape_bank``,
-lvm/11 a ranker that also computes the hand's clearance and the grasp region's grid) serve
+lvm/11 a ranker that also computes the hand's clearance and the grasp region's grid, lvm/12
+an averaged ranker, lvm/13 ``ranking.backoff``, whose steps count in ``collision``) serve
 ``GraspPipeline.generate`` (100 samples, the table and the cloud as the scene) on the
 benchmark's own scenes (``eval-sim``'s: each YCB object of ``tests/testdata/ycb`` settled at
 a random yaw on the table, one rendered camera), alternating versions request by request with
@@ -13,7 +15,7 @@ p50 / p99 of the collision, closing and view-ranking stages and of the whole cal
 how many of the returned grasps the check prefers, as a Markdown table with the machine it
 ran on.
 
-    python -m benchmarks.bench_closing [--scenes 2] [--repeats 5] [--versions 7 8 9 10 11]
+    python -m benchmarks.bench_closing [--scenes 2] [--repeats 5] [--versions 7 8 9 10 11 12 13]
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from service.evaluation.runner import cpu_model
 from service.runtime.model_store import ModelStore
 from service.types import GenerateRequest
 
-VERSIONS = ("7", "8", "9", "10", "11")
+VERSIONS = ("7", "8", "9", "10", "11", "12", "13")
 MODES = (False, True)
 
 

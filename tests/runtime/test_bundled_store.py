@@ -28,7 +28,7 @@ def store() -> ModelStore:
 def test_bundled_models_are_ready(store: ModelStore) -> None:
     assert store.ready, [m.error for m in store.models()]
     names = {(m.name, m.version) for m in store.models()}
-    assert {("ffhflow-lvm", "12"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "7")} <= names
+    assert {("ffhflow-lvm", "13"), ("ffhflow-cnf", "1"), ("ffhnet-cvae", "8")} <= names
     assert store.default_name() == "ffhflow-lvm"
 
 
@@ -41,18 +41,22 @@ def test_bundled_flows_are_calibrated_and_the_files_small(store: ModelStore) -> 
 
 
 def test_the_default_lvm_samples_cold_and_serves_the_view_ranker(store: ModelStore) -> None:
-    """lvm/12 is lvm/11's files with the view ranker refitted as an average of five networks
-    ("Five networks averaged"); lvm/11 is lvm/10's files with the view ranker refitted on
-    feature set 2 ("The view ranker's second feature set"); lvm/10 is lvm/9's files plus a
-    shape bank ("Object uncertainty"); lvm/9 is lvm/8's files plus a view ranker
+    """lvm/13 is lvm/12's files with a back-off of colliding samples of at most 1 cm
+    ("Back-off"); lvm/12 is lvm/11's files with the view ranker refitted as an average of
+    five networks ("Five networks averaged"); lvm/11 is lvm/10's files with the view ranker
+    refitted on feature set 2 ("The view ranker's second feature set"); lvm/10 is lvm/9's
+    files plus a shape bank ("Object uncertainty"); lvm/9 is lvm/8's files plus a view ranker
     (docs/evaluation.md, "The view ranker"); lvm/8 is lvm/7's with the closing check in its
     served order ("The closing check"); lvm/7 is lvm/4's with the Grasp Flow's noise at
     temperature 0.5 ("Sampling temperature"); all stay in the store for rollback."""
     from service.pipeline.view_ranking import FEATURE_NAMES, FEATURE_SETS
 
     info, pipeline = store.get(None, None)
-    assert (info.name, info.version) == ("ffhflow-lvm", "12")
+    assert (info.name, info.version) == ("ffhflow-lvm", "13")
     assert info.shape_bank and pipeline.shape_bank is not None
+    backoff = pipeline.backoff_rule
+    assert backoff is not None and (backoff.step_m, backoff.max_m) == (0.005, 0.01)
+    assert (info.backoff_step_m, info.backoff_max_m) == (0.005, 0.01)
     ranker = pipeline.view_ranker
     assert ranker is not None and ranker.features == FEATURE_SETS[2] and info.view_ranker
     assert pipeline.feature_set == 2 and ranker.members == 5
@@ -63,6 +67,7 @@ def test_the_default_lvm_samples_cold_and_serves_the_view_ranker(store: ModelSto
     assert earlier is not None and earlier.features == FEATURE_NAMES  # set 1, still served
     cvae = store.get("ffhnet-cvae", None)[1]
     assert cvae.view_ranker is not None and cvae.feature_set == 2 and cvae.view_ranker.members == 5
+    assert cvae.backoff_rule == backoff
     rule = pipeline.closing_rule
     assert rule is not None and (rule.min_fingers, rule.reach_margin_m) == (4, 0.01)
     assert pipeline.sampling.grasp_temperature == 0.5
@@ -92,7 +97,8 @@ def test_a_derived_version_matches_its_source() -> None:
     lvm/8 with a view ranker (``ffhflow view-ranker``, an added graph) and ``ffhflow-lvm/10``
     lvm/9 with a shape bank (``ffhflow shape-bank``, an added file) and ``ffhflow-lvm/11``
     lvm/10 with its ranker refitted (a replaced graph), and ``ffhflow-lvm/12`` lvm/11 with
-    it refitted again (five networks averaged): each
+    it refitted again (five networks averaged), and ``ffhflow-lvm/13`` lvm/12 with a back-off
+    (``eval-sim backoff``, a manifest block): each
     manifest names its source by the source manifest's sha256, and every file it did not
     replace is the source's."""
     import hashlib
@@ -133,7 +139,10 @@ def test_the_bundled_shape_bank_flags_a_hammer_and_not_a_tennis_ball(store: Mode
     lvm = ROOT / "model_store" / "ffhflow-lvm" / "10" / "shape_bank.npz"
     cvae = ROOT / "model_store" / "ffhnet-cvae" / "5" / "shape_bank.npz"
     assert lvm.read_bytes() == cvae.read_bytes()
-    later_versions = ("ffhflow-lvm/11", "ffhflow-lvm/12", "ffhnet-cvae/6", "ffhnet-cvae/7")
+    later_versions = (
+        "ffhflow-lvm/11", "ffhflow-lvm/12", "ffhflow-lvm/13", "ffhnet-cvae/6", "ffhnet-cvae/7",
+        "ffhnet-cvae/8",
+    )  # fmt: skip
     for later in (ROOT / "model_store" / version for version in later_versions):
         assert (later / "shape_bank.npz").read_bytes() == lvm.read_bytes()
     from tests.conftest import YCB_DIR as ycb

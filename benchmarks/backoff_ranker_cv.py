@@ -63,6 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--members", type=int, default=1)
     parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--feature-sets", nargs="+", type=int, default=[2, 3])
     args = parser.parse_args(argv)
     rule = ClosingRule(4, reach_margin_m=0.01)
     config = vr.RankerConfig(hidden=args.hidden, l2=args.l2, steps=args.steps, members=args.members)
@@ -73,11 +74,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "| old-only ranker | refitted, cross-validated | oracle | fit [s] |\n"
         "|---|---|---|---|---|---|---|---|---|"
     )
-    old_only = {s: vr.fit(vr.trials_of(old_saved, args.old_sets, rule, s), config) for s in (2, 3)}
+    old_only = {
+        s: vr.fit(vr.trials_of(old_saved, args.old_sets, rule, s), config)
+        for s in args.feature_sets
+    }
     for cap in args.caps:
         records = [capped(r, cap) for r in new_saved["trials"][args.new_set]]
         saved = {**new_saved, "trials": {args.new_set: records}}
-        for version in (2, 3):
+        for version in args.feature_sets:
             old = vr.trials_of(old_saved, args.old_sets, rule, version)
             new = vr.trials_of(saved, [args.new_set], rule, version)
             start = time.perf_counter()

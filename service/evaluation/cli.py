@@ -172,6 +172,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _derive_arguments(backoff)
     backoff.add_argument("--step", type=float, default=0.005, help="[m] per try (0.005)")
     backoff.add_argument("--max", type=float, default=0.02, help="[m] largest back-off (0.02)")
+    backoff.add_argument(
+        "--rescore",
+        action="store_true",
+        help="score backed-off grasps again with the evaluator at their served pose",
+    )
     backoff.add_argument("--note", default=None, help="why (recorded in ranking.backoff.tuned)")
     backoff.set_defaults(_action=_backoff)
 
@@ -343,6 +348,8 @@ def _backoff(args: argparse.Namespace) -> int:
 
     def edit(data: dict[str, Any]) -> None:
         block: dict[str, Any] = {"step_m": args.step, "max_m": args.max}
+        if args.rescore:
+            block["rescore"] = True
         if args.note:
             block["tuned"] = {"note": args.note}
         data["ranking"]["backoff"] = block
@@ -350,7 +357,7 @@ def _backoff(args: argparse.Namespace) -> int:
     path = derive_version(source, target, edit, changed="ranking.backoff")
     sys.stdout.write(
         f"{path}: colliding samples backed off in steps of {args.step:g} m up to "
-        f"{args.max:g} m (files of {source})\n"
+        f"{args.max:g} m{', rescored' if args.rescore else ''} (files of {source})\n"
     )
     return 0
 

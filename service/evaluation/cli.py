@@ -293,23 +293,36 @@ def _choose(args: argparse.Namespace) -> int:
     return 0
 
 
-def _temperature(args: argparse.Namespace) -> int:
+def _derive_block(
+    args: argparse.Namespace, block: dict[str, Any], changed: str
+) -> tuple[Path, Path]:
+    """Derive version ``args.to`` of ``args.model`` with the manifest block at ``changed`` (a
+    dotted path: ``sampling``, ``ranking.closing``) set to ``block`` and ``args.note`` as its
+    ``tuned.note``; the new manifest's path and the source's folder."""
     from service.evaluation.manifest_edit import derive_version
     from service.evaluation.methods import method_directory
 
     source = method_directory(args.model, args.model_store)
     target = (args.to_store or args.model_store) / source.parent.name / args.to
+    if args.note:
+        block = {**block, "tuned": {"note": args.note}}
+    *parents, leaf = changed.split(".")
 
     def edit(data: dict[str, Any]) -> None:
-        block: dict[str, Any] = {
-            "prior_temperature": args.prior_temperature,
-            "grasp_temperature": args.grasp_temperature,
-        }
-        if args.note:
-            block["tuned"] = {"note": args.note}
-        data["sampling"] = block
+        node = data
+        for key in parents:
+            node = node[key]
+        node[leaf] = block
 
-    path = derive_version(source, target, edit, changed="sampling")
+    return derive_version(source, target, edit, changed=changed), source
+
+
+def _temperature(args: argparse.Namespace) -> int:
+    block = {
+        "prior_temperature": args.prior_temperature,
+        "grasp_temperature": args.grasp_temperature,
+    }
+    path, source = _derive_block(args, block, "sampling")
     sys.stdout.write(
         f"{path}: prior temperature {args.prior_temperature:g}, grasp temperature "
         f"{args.grasp_temperature:g} (files of {source})\n"
@@ -318,20 +331,9 @@ def _temperature(args: argparse.Namespace) -> int:
 
 
 def _closing(args: argparse.Namespace) -> int:
-    from service.evaluation.manifest_edit import derive_version
-    from service.evaluation.methods import method_directory
-
-    source = method_directory(args.model, args.model_store)
-    target = (args.to_store or args.model_store) / source.parent.name / args.to
     margin = None if args.no_reach else args.reach_margin
-
-    def edit(data: dict[str, Any]) -> None:
-        block: dict[str, Any] = {"min_fingers": args.min_fingers, "reach_margin_m": margin}
-        if args.note:
-            block["tuned"] = {"note": args.note}
-        data["ranking"]["closing"] = block
-
-    path = derive_version(source, target, edit, changed="ranking.closing")
+    block = {"min_fingers": args.min_fingers, "reach_margin_m": margin}
+    path, source = _derive_block(args, block, "ranking.closing")
     reach = "no reach test" if margin is None else f"reach margin {margin:g} m"
     sys.stdout.write(
         f"{path}: closing check, at least {args.min_fingers} fingers, {reach} (files of {source})\n"
@@ -340,21 +342,10 @@ def _closing(args: argparse.Namespace) -> int:
 
 
 def _backoff(args: argparse.Namespace) -> int:
-    from service.evaluation.manifest_edit import derive_version
-    from service.evaluation.methods import method_directory
-
-    source = method_directory(args.model, args.model_store)
-    target = (args.to_store or args.model_store) / source.parent.name / args.to
-
-    def edit(data: dict[str, Any]) -> None:
-        block: dict[str, Any] = {"step_m": args.step, "max_m": args.max}
-        if args.rescore:
-            block["rescore"] = True
-        if args.note:
-            block["tuned"] = {"note": args.note}
-        data["ranking"]["backoff"] = block
-
-    path = derive_version(source, target, edit, changed="ranking.backoff")
+    block: dict[str, Any] = {"step_m": args.step, "max_m": args.max}
+    if args.rescore:
+        block["rescore"] = True
+    path, source = _derive_block(args, block, "ranking.backoff")
     sys.stdout.write(
         f"{path}: colliding samples backed off in steps of {args.step:g} m up to "
         f"{args.max:g} m{', rescored' if args.rescore else ''} (files of {source})\n"

@@ -548,3 +548,30 @@ def test_the_documented_ranked_cvae_numbers():
     by_group = {r.group: r for r in rates}
     assert (by_group["novel (split)"].a_only, by_group["novel (split)"].b_only) == (57, 79)
     assert round(by_group["novel (split)"].p_value, 3) == 0.071
+
+
+def test_the_documented_backoff_numbers():
+    """docs/evaluation.md "Back-off": the cap chosen on train scenes (1 cm: 75.0 % against
+    lvm/12's 64.5 %, 24 won and 3 lost), then lvm/13 against lvm/12 on the 640 benchmark
+    scenes (merged across the two runs) and level with cVAE/8 on the held-out sets."""
+    from service.evaluation.runner import load_results
+
+    select = load_results(RESULTS / "backoff_train_select_seed12.json.gz")
+    assert select["settings"]["seed"] == 12
+    rows, _ = compare([select], "ffhflow-lvm@15", "ffhflow-lvm@12")
+    assert _counts(rows, "train") == (150, 129, 24, 3)
+    before = load_results(RESULTS / "eval_lvm12_cvae7_t20.json.gz")
+    after = load_results(RESULTS / "eval_lvm13_cvae8_t20.json.gz")
+    rows, _ = compare([before, after], "ffhflow-lvm@13", "ffhflow-lvm@12")
+    expected = {
+        "similar": (173, 167, 22, 16),
+        "novel": (55, 45, 25, 15),
+        "ycb": (103, 90, 21, 8),
+        "novel (split)": (158, 135, 46, 23),
+        "all": (331, 302, 68, 39),
+    }
+    for group, counts in expected.items():
+        assert _counts(rows, group) == counts, group
+    assert round(next(r for r in rows if r.group == "all").p_value, 4) == 0.0065
+    rows, _ = compare([after], "ffhflow-lvm@13", "ffhnet-cvae@8")
+    assert _counts(rows, "novel (split)") == (158, 158, 64, 64)

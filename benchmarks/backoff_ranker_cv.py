@@ -6,8 +6,9 @@ a back-off of at most ``--run-cap``, whose candidates carry ``backoff_m``). For 
 new views keep the candidates backed off at most that far (a cap below the run's gives exactly
 the candidates a model with that cap serves: the back-off tries the same steps in the same
 order). Scored by 5-fold cross-validation over the new views (one per object), each fold's
-ranker fitted on every old view plus the other folds' new views; the old-only ranker (what
-the served model has) is scored on the same new views, for the record.
+ranker fitted on every old view plus the other folds' new views; a ranker fitted on the
+old views only (the served model's data, one network instead of its five) is scored on the
+same new views, for the record.
 
     python -m benchmarks.backoff_ranker_cv --old data/features300.json \\
         --new data/features_backoff.json --old-sets train train_b

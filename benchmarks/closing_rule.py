@@ -118,9 +118,9 @@ def trial_checks(
             for i, j in enumerate(matched)
             if j is not None and not stored["in_collision"][j] and str(j) in entry["sim"]
         ]
-        usable = [i for i, _ in pairs]
+        usable = np.array([i for i, _ in pairs], dtype=int)
         rank = [j for _, j in pairs]  # each candidate's position in the run's (method) order
-        grasps = candidates.grasps[np.array(usable, dtype=int)]
+        grasps = candidates.grasps[usable]
         check = check_closing(
             grasps.as_matrices(),
             grasps.joints,
@@ -131,7 +131,7 @@ def trial_checks(
         order = np.argsort(rank, kind="stable")  # the method's own order
         more = {} if extra is None else extra(grasps, collision)
         if candidates.backoff_m is not None:
-            more = {**more, "backoff_m": candidates.backoff_m[np.array(usable, dtype=int)].tolist()}
+            more = {**more, "backoff_m": candidates.backoff_m[usable].tolist()}
         out.append(
             {
                 **{name: [values[i] for i in order] for name, values in more.items()},
@@ -140,8 +140,8 @@ def trial_checks(
                 "fingers": check.touching.sum(axis=1)[order].tolist(),
                 "above_top_m": check.above_top_m[order].tolist(),
                 "touching": check.touching[order].tolist(),
-                "evaluator": candidates.evaluator_prob[np.array(usable, dtype=int)][order].tolist(),
-                "grasp_ll": candidates.grasp_log_prob[np.array(usable, dtype=int)][order].tolist(),
+                "evaluator": candidates.evaluator_prob[usable][order].tolist(),
+                "grasp_ll": candidates.grasp_log_prob[usable][order].tolist(),
                 "unmatched": sum(j is None for j in matched),
             }
         )

@@ -172,11 +172,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _derive_arguments(backoff)
     backoff.add_argument("--step", type=float, default=0.005, help="[m] per try (0.005)")
     backoff.add_argument("--max", type=float, default=0.02, help="[m] largest back-off (0.02)")
-    backoff.add_argument(
-        "--rescore",
-        action="store_true",
-        help="score backed-off grasps again with the evaluator at their served pose",
-    )
     backoff.add_argument("--note", default=None, help="why (recorded in ranking.backoff.tuned)")
     backoff.set_defaults(_action=_backoff)
 
@@ -342,13 +337,11 @@ def _closing(args: argparse.Namespace) -> int:
 
 
 def _backoff(args: argparse.Namespace) -> int:
-    block: dict[str, Any] = {"step_m": args.step, "max_m": args.max}
-    if args.rescore:
-        block["rescore"] = True
+    block = {"step_m": args.step, "max_m": args.max}
     path, source = _derive_block(args, block, "ranking.backoff")
     sys.stdout.write(
         f"{path}: colliding samples backed off in steps of {args.step:g} m up to "
-        f"{args.max:g} m{', rescored' if args.rescore else ''} (files of {source})\n"
+        f"{args.max:g} m (files of {source})\n"
     )
     return 0
 

@@ -33,13 +33,10 @@ class BackoffRule:
     Attributes:
         step_m: [m] the distance added per try (> 0).
         max_m: [m] the largest back-off tried (>= ``step_m``).
-        rescore: The pipeline scores a backed-off grasp again with the evaluator at its
-            served pose (else it keeps the unmoved sample's evaluator score).
     """
 
     step_m: float = 0.005
     max_m: float = 0.04
-    rescore: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < self.step_m <= self.max_m:

@@ -57,7 +57,6 @@ The pipeline never imports torch or onnxruntime; it runs graphs through a
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -416,9 +415,7 @@ class GraspPipeline:
         )
         backoff = manifest.ranking.backoff
         self.backoff_rule: BackoffRule | None = (
-            None
-            if backoff is None
-            else BackoffRule(backoff.step_m, backoff.max_m, rescore=backoff.rescore)
+            None if backoff is None else BackoffRule(backoff.step_m, backoff.max_m)
         )
         self.view_ranker = manifest.ranking.view_ranker
         self.feature_set = 1
@@ -639,9 +636,6 @@ class GraspPipeline:
                     best, collision = self._back_off(scene, best, collision)
                 else:
                     order, best, collision = self._collide(valid, scene, order, best)
-                probability, ranked = self._rescore(
-                    cloud, order, best, collision, probability, ranked
-                )
             if self.closing_rule is not None and scene.cloud is not None:
                 with timer.stage("closing"):
                     order, best, collision, closing = self._closing(scene, order, best, collision)
@@ -714,38 +708,6 @@ class GraspPipeline:
         best, collision = self._back_off(scene, best, collision)
         keep = first_free(collision, valid.top_k)
         return order[keep], best[keep], take_flags(collision, keep)
-
-    def _rescore(
-        self,
-        cloud: EncodedCloud,
-        order: IntArray,
-        best: GraspBatch,
-        flags: CollisionFlags,
-        probability: Float64Array,
-        ranked: ranking.Ranking,
-    ) -> tuple[Float64Array, ranking.Ranking]:
-        """With ``ranking.backoff.rescore``: the evaluator's probability (and the fused
-        score) of each backed-off grasp at its served pose, in place of the unmoved
-        sample's. The Grasp Flow density stays the sample's (the flow gave that sample)."""
-        rule = self.backoff_rule
-        if rule is None or not rule.rescore or flags.backoff_m is None or not self.has_evaluator:
-            return probability, ranked
-        moved = np.flatnonzero(flags.backoff_m > 0)
-        if len(moved) == 0:
-            return probability, ranked
-        centred = best[moved].transformed(
-            np.linalg.inv(cloud.T_request_centroid), frame_id=self.param.frame_id
-        )
-        samples = order[moved]
-        probability = probability.copy()
-        probability[samples] = self._evaluator(cloud.bps, centred)
-        score = ranked.score.copy()
-        score[samples] = ranking.fused_score(
-            np.nan_to_num(probability[samples], nan=0.0),
-            np.nan_to_num(ranked.view_certainty[samples], nan=0.0),
-            ranked.epsilon,
-        )
-        return probability, dataclasses.replace(ranked, evaluator_prob=probability, score=score)
 
     def _back_off(
         self, scene: CollisionScene, best: GraspBatch, flags: CollisionFlags

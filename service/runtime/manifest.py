@@ -182,9 +182,6 @@ class BackoffEntry(_Block):
 
     step_m: float = Field(gt=0.0, le=0.05)
     max_m: float = Field(gt=0.0, le=0.1)
-    rescore: bool = False
-    """Score the backed-off grasps again with the evaluator at their served pose (absent:
-    they keep the unmoved sample's score)."""
 
     @model_validator(mode="after")
     def _step_within_max(self) -> BackoffEntry:

@@ -20,8 +20,7 @@ def test_derived_version_copies_the_files_and_carries_the_rule(tiny_store, tmp_p
 
     store = copy_store(tiny_store, tmp_path / "store")
     assert derive_cli("backoff", store, "--to", "2", "--note", "test") == 0
-    extra = ("--step", "0.01", "--max", "0.03", "--rescore")
-    assert derive_cli("backoff", store, "--to", "3", *extra) == 0
+    assert derive_cli("backoff", store, "--to", "3", "--step", "0.01", "--max", "0.03") == 0
     source = store / LVM_NAME / "1"
     for version, step, most in (("2", 0.005, 0.02), ("3", 0.01, 0.03)):
         derived = store / LVM_NAME / version
@@ -38,8 +37,6 @@ def test_derived_version_copies_the_files_and_carries_the_rule(tiny_store, tmp_p
     registry = ModelStore(store, version_policy="all")
     registry.load()
     assert registry.get(LVM_NAME, "3")[1].backoff_rule.max_m == 0.03
-    assert registry.get(LVM_NAME, "3")[1].backoff_rule.rescore
-    assert not registry.get(LVM_NAME, "2")[1].backoff_rule.rescore  # absent: not rescored
     assert registry.get(LVM_NAME, "1")[1].backoff_rule is None
 
 

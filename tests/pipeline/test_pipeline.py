@@ -592,11 +592,11 @@ def test_evaluate_reports_the_closing_check_in_the_callers_order(closing_pipelin
 # ---------------------------------------------------------------------- back-off
 
 
-def with_backoff(pipeline, step=0.005, most=0.03, rescore=False):
+def with_backoff(pipeline, step=0.005, most=0.03):
     from service.runtime.manifest import BackoffEntry
 
     ranking = pipeline.manifest.ranking.model_copy(
-        update={"backoff": BackoffEntry(step_m=step, max_m=most, rescore=rescore)}
+        update={"backoff": BackoffEntry(step_m=step, max_m=most)}
     )
     manifest = pipeline.manifest.model_copy(update={"ranking": ranking})
     return GraspPipeline(manifest, pipeline.graphs, basis=pipeline.encoder.basis)
@@ -662,32 +662,3 @@ def test_backoff_needs_a_scene_and_leaves_evaluate_alone(lvm_pipeline, view):
     assert mine.collision is not None and theirs.collision is not None
     np.testing.assert_array_equal(mine.collision.in_collision, theirs.collision.in_collision)
     assert mine.collision.backoff_m is None
-
-
-def test_rescore_scores_the_backed_off_grasps_at_their_served_pose(lvm_pipeline, view):
-    plain, rescoring = with_backoff(lvm_pipeline), with_backoff(lvm_pipeline, rescore=True)
-    ask = request(view, scene=table_and_cloud(view), num_samples=80, top_k=80)
-    before, after = plain.generate(ask), rescoring.generate(ask)
-    assert after.collision is not None and after.collision.backoff_m is not None
-    moved = after.collision.backoff_m > 0
-    assert moved.any() and (~moved).any()
-    # the same grasps in the same order (no closing check): only the moved ones' scores change
-    np.testing.assert_array_equal(after.grasps.translations, before.grasps.translations)
-    unmoved = before.scores.evaluator_success_prob[~moved]
-    np.testing.assert_array_equal(after.scores.evaluator_success_prob[~moved], unmoved)
-    served = lvm_pipeline.evaluate(EvaluateRequest(points=view["points"], grasps=after.grasps))
-    np.testing.assert_allclose(
-        after.scores.evaluator_success_prob[moved], served.evaluator_success_prob[moved],
-        rtol=1e-6,
-    )  # fmt: skip
-    assert not np.allclose(
-        after.scores.evaluator_success_prob[moved], before.scores.evaluator_success_prob[moved]
-    )
-    epsilon = after.epsilon
-    expected = epsilon * after.scores.evaluator_success_prob + (1 - epsilon) * np.nan_to_num(
-        after.scores.view_certainty
-    )
-    np.testing.assert_allclose(after.scores.score, expected, rtol=1e-9, atol=1e-12)
-    np.testing.assert_array_equal(
-        after.scores.grasp_log_likelihood, before.scores.grasp_log_likelihood
-    )  # the sample's density
